@@ -1,0 +1,149 @@
+"""Colour segmentation and image moments -> the compact cue (u, v, d, visible) (SPEC 2).
+
+The same kernel serves both perception paths: the rasterised buffers (flat colours, ROI only) and the
+lit, shaded RGB and forward depth of Newton's SensorCamera (whole frame). Segmentation is on hue and
+chroma, not on an exact colour, so shading does not break it.
+
+    u = (x_t - c_x) / W        v = (y_t - c_y) / H        d = mean mask depth / depth_range
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+
+@wp.func
+def matches_target(rgba: wp.uint32, target_hue_deg: float, hue_tol_deg: float, min_chroma: float) -> bool:
+    """Whether a packed 0xAABBGGRR pixel has the target's HSV hue (within tolerance) and enough chroma.
+
+    Division-free: with chroma c = max - min, HSV hue h satisfies h c = 60 (g - b) (red sector),
+    60 (b - r) + 120 c (green) or 60 (r - g) + 240 c (blue), so |h - h_t| <= tol is tested as
+    |h c - h_t c| <= tol c, wrapped at 360 c. Colour channels stay in [0, 255].
+    """
+    r = float(rgba & wp.uint32(255))
+    g = float((rgba >> wp.uint32(8)) & wp.uint32(255))
+    b = float((rgba >> wp.uint32(16)) & wp.uint32(255))
+    mx = wp.max(r, wp.max(g, b))
+    mn = wp.min(r, wp.min(g, b))
+    c = mx - mn
+    if c <= 0.0 or c < min_chroma * 255.0:
+        return False
+    hc = float(0.0)
+    if mx == r:
+        hc = 60.0 * (g - b)
+        if hc < 0.0:
+            hc = hc + 360.0 * c
+    elif mx == g:
+        hc = 60.0 * (b - r) + 120.0 * c
+    else:
+        hc = 60.0 * (r - g) + 240.0 * c
+    dh = wp.abs(hc - target_hue_deg * c)
+    dh = wp.min(dh, 360.0 * c - dh)
+    return dh <= hue_tol_deg * c
+
+
+@wp.kernel
+def segment_target_cues(
+    color: wp.array3d[wp.uint32],
+    depth: wp.array3d[wp.float32],
+    roi: wp.array[wp.vec4i],
+    intrinsics: wp.array[wp.vec4],
+    env_mask: wp.array[wp.int32],
+    target_hue_deg: float,
+    hue_tol_deg: float,
+    min_chroma: float,
+    min_visible_px: int,
+    depth_range_m: float,
+    # outputs
+    cue: wp.array[wp.vec4],
+    pixel_count: wp.array[wp.int32],
+):
+    """One thread per environment: mask moments over the ROI -> cue = (u, v, d, visible)."""
+    env = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    height = color.shape[1]
+    width = color.shape[2]
+    box = roi[env]
+    n = int(0)
+    sx = float(0.0)
+    sy = float(0.0)
+    sd = float(0.0)
+    for j in range(box[1], box[3] + 1):
+        for i in range(box[0], box[2] + 1):
+            if matches_target(color[env, j, i], target_hue_deg, hue_tol_deg, min_chroma):
+                n += 1
+                sx += float(i) + 0.5
+                sy += float(j) + 0.5
+                sd += depth[env, j, i]
+    pixel_count[env] = n
+    if n >= min_visible_px:
+        k = intrinsics[0]
+        inv_n = 1.0 / float(n)
+        cue[env] = wp.vec4(
+            (sx * inv_n - k[2]) / float(width),
+            (sy * inv_n - k[3]) / float(height),
+            sd * inv_n / depth_range_m,
+            1.0,
+        )
+    else:
+        cue[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+
+
+def launch_segment_target_cues(
+    color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, cue, pixel_count
+):
+    """Launcher of `segment_target_cues`; `pcfg` is a `PerceptionConfig`."""
+    wp.launch(
+        segment_target_cues,
+        dim=color.shape[0],
+        inputs=[
+            color,
+            depth,
+            roi,
+            intrinsics,
+            env_mask,
+            float(target_hue_deg),
+            float(pcfg.hue_tolerance_deg),
+            float(pcfg.min_chroma),
+            int(pcfg.min_visible_px),
+            float(pcfg.depth_range_m),
+        ],
+        outputs=[cue, pixel_count],
+        device=color.device,
+    )
+
+
+def hue_chroma_np(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """HSV hue [deg, 0..360) and chroma (max - min) of (..., 3) colours in [0, 1]."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mx = rgb.max(axis=-1)
+    mn = rgb.min(axis=-1)
+    c = mx - mn
+    safe = np.where(c > 0, c, 1.0)
+    h = np.where(
+        mx == r, 60.0 * (g - b) / safe, np.where(mx == g, 60.0 * ((b - r) / safe + 2.0), 60.0 * ((r - g) / safe + 4.0))
+    )
+    h = np.where(c > 0, np.mod(h, 360.0), 0.0)
+    return h, c
+
+
+def color_matches_target(rgb, target_rgb, hue_tol_deg: float, min_chroma: float) -> np.ndarray:
+    """NumPy reference of `matches_target` (colours in [0, 1])."""
+    h, c = hue_chroma_np(rgb)
+    c = np.where(c > 0, c, -1.0)
+    th, _ = hue_chroma_np(np.asarray(target_rgb, dtype=np.float64))
+    dh = np.abs(h - th)
+    dh = np.minimum(dh, 360.0 - dh)
+    return (c >= min_chroma) & (dh <= hue_tol_deg)
+
+
+def target_hue_deg(target_rgb) -> float:
+    """Hue of the target colour [deg]."""
+    h, _ = hue_chroma_np(np.asarray(target_rgb, dtype=np.float64))
+    return float(h) if not math.isnan(float(h)) else 0.0

@@ -1,0 +1,93 @@
+"""Parameter bundles shared by the task kernels.
+
+`RuntimeParams` lives in a one-element device array, so a curriculum or an evaluation condition can
+change it between steps without a rebuild and without invalidating a captured CUDA graph.
+`TaskConsts` is fixed for the life of an environment and passed by value.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+MOTION_STATIC = wp.constant(0)
+MOTION_LATERAL = wp.constant(1)
+MOTION_HELIX = wp.constant(2)
+MOTION_CODES = {"static": 0, "lateral": 1, "helix": 2}
+
+
+@wp.struct
+class RuntimeParams:
+    target_max_depth_m: float
+    target_max_lateral_m: float
+    target_max_vertical_m: float
+    action_limit: float
+    moment_scale_nm: float
+    smoothing_alpha: float
+    motion: int
+    motion_omega_rad_s: float
+    lateral_amplitude_m: float
+    helix_depth_amplitude_m: float
+    helix_vertical_amplitude_m: float
+    action_noise_std: float
+    cue_noise_std: float
+    cue_dropout_prob: float
+
+
+@wp.struct
+class TaskConsts:
+    policy_dt_s: float
+    max_episode_steps: int
+    max_thrust_n: float
+    """rho * m * g: thrust at a_T = 1 [N]."""
+    spawn_height_m: float
+    yaw_range_rad: float
+    lin_vel_range_mps: float
+    target_min_depth_m: float
+    min_height_m: float
+    max_height_m: float
+    min_up_z: float
+    desired_depth_m: float
+    depth_range_m: float
+    center_scale: float
+    depth_scale_m: float
+    safe_height_min_m: float
+    safe_height_max_m: float
+    weight_center: float
+    weight_depth: float
+    weight_visible: float
+    weight_ang_vel: float
+    weight_height: float
+    success_center_error: float
+    success_depth_error_m: float
+
+
+# Layout of the per-episode record (N, EPISODE_FIELDS): reward terms first, in REWARD_TERMS order.
+EP_CENTER = wp.constant(0)
+EP_DEPTH = wp.constant(1)
+EP_VISIBLE = wp.constant(2)
+EP_ANG_VEL = wp.constant(3)
+EP_HEIGHT = wp.constant(4)
+EP_REWARD = wp.constant(5)
+EP_LENGTH = wp.constant(6)
+EP_VISIBLE_STEPS = wp.constant(7)
+EP_CENTER_ERR_SUM = wp.constant(8)
+EP_DEPTH_ERR_SUM = wp.constant(9)
+EP_SUCCESS_STEPS = wp.constant(10)
+EP_TIME_OUT = wp.constant(11)
+EP_NONFINITE = wp.constant(12)
+EPISODE_FIELDS = 13
+EPISODE_FIELD_NAMES = (
+    "center",
+    "depth",
+    "visible",
+    "ang_vel",
+    "height",
+    "reward",
+    "length",
+    "visible_steps",
+    "center_error_sum",
+    "depth_error_sum",
+    "success_steps",
+    "time_out",
+    "nonfinite",
+)

@@ -1,0 +1,238 @@
+"""Run configuration: one frozen dataclass per concern, units in names or docstrings.
+
+The USD scene is the only source of the vehicle's and camera's physical parameters (mass, inertia,
+thrust-to-weight ratio, intrinsics, resolution) and of the target; everything else lives here.
+Every default the paper leaves open is ours (SPEC.md marks them) and is a field, never a literal in
+env or kernel code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from dataclasses import dataclass, field
+from typing import Literal
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
+DEFAULT_SCENE = REPO_ROOT / "scenes" / "servo.usda"
+
+ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only"]
+PerceptionMode = Literal["rasterised", "raytraced"]
+MotionMode = Literal["static", "lateral", "helix"]
+CurriculumKind = Literal["direct", "visual", "dynamics", "joint"]
+
+OBS_DIMS: dict[str, int] = {"full": 12, "no_depth": 11, "no_proprio": 3, "state_only": 9}
+"""Policy observation size per variant (SPEC 3)."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Timing and solver of the physics."""
+
+    physics_dt_s: float = 0.01
+    """Physics substep [s]."""
+    decimation: int = 2
+    """Physics substeps per policy step."""
+    episode_length_s: float = 10.0
+    """Episode time limit [s]; reaching it is a time-out, not a failure."""
+    solver: Literal["xpbd", "semi_implicit"] = "xpbd"
+    """Newton solver. XPBD integrates a free body's wrench exactly and has a correct backward pass."""
+    use_cuda_graph: bool = True
+    """Capture the substeps and cue kernels as one CUDA graph (CUDA devices only)."""
+
+    @property
+    def policy_dt_s(self) -> float:
+        """Policy step [s]."""
+        return self.physics_dt_s * self.decimation
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Policy steps per episode."""
+        return int(round(self.episode_length_s / self.policy_dt_s))
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Which USD file and which prims in it are the drone, its camera and the target."""
+
+    usd_path: str = str(DEFAULT_SCENE)
+    """The scene file (see `newton_servo.scene.author_scene`)."""
+    drone_prim: str = "/World/Drone"
+    camera_prim: str = "/World/Drone/Camera"
+    target_prim: str = "/World/Target"
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Colour segmentation and cue normalisation (SPEC 2)."""
+
+    mode: PerceptionMode = "rasterised"
+    """`rasterised` (Warp rasteriser, training default) or `raytraced` (Newton's SensorCamera)."""
+    depth_range_m: float = 5.0
+    """Depth normalisation: d = depth / depth_range_m."""
+    min_visible_px: int = 4
+    """The target counts as visible with at least this many mask pixels."""
+    hue_tolerance_deg: float = 20.0
+    """A pixel matches the target colour when its hue is within this of the target's hue..."""
+    min_chroma: float = 0.15
+    """...and its chroma (max - min of RGB in [0, 1]) is at least this (lit pixels are darker)."""
+    near_clip_m: float = 0.01
+    """Nearest forward depth the rasteriser draws [m]."""
+
+
+@dataclass(frozen=True)
+class ResetConfig:
+    """Reset distribution of the drone and of the target (SPEC 1)."""
+
+    spawn_height_m: float = 1.5
+    yaw_range_rad: float = 0.1
+    """Initial yaw uniform in [-yaw_range_rad, yaw_range_rad]."""
+    lin_vel_range_mps: float = 0.1
+    """Initial linear velocity uniform per axis in [-lin_vel_range_mps, lin_vel_range_mps]."""
+    target_min_depth_m: float = 1.0
+    """Target depth ahead of the drone uniform in [target_min_depth_m, TaskParams.target_max_depth_m]."""
+
+
+@dataclass(frozen=True)
+class TerminationConfig:
+    """Flight-failure bounds (SPEC 1)."""
+
+    min_height_m: float = 0.1
+    max_height_m: float = 3.5
+    min_up_z: float = 0.0
+    """Flipped when the body z-axis' world z component falls below this."""
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Parameters a curriculum moves at run time (SPEC 5); the defaults are the final (hard) task."""
+
+    target_max_depth_m: float = 5.0
+    target_max_lateral_m: float = 1.5
+    target_max_vertical_m: float = 1.0
+    action_limit: float = 1.0
+    """a_max: actions are clipped to [-action_limit, action_limit]."""
+    moment_scale_nm: float = 0.003
+    """m: body moment = moment_scale_nm * a_tau [N m]."""
+    smoothing_alpha: float = 0.1
+    """alpha: a~_t = alpha a~_{t-1} + (1 - alpha) a_t."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms, weights and success thresholds (SPEC 4)."""
+
+    desired_depth_m: float = 2.0
+    center_scale: float = 0.1
+    """r_center = visible * exp(-(u^2 + v^2) / center_scale^2)."""
+    depth_scale_m: float = 1.0
+    """r_depth = visible * exp(-|depth - d*| / depth_scale_m)."""
+    safe_height_min_m: float = 0.3
+    safe_height_max_m: float = 3.2
+    weight_center: float = 4.0
+    weight_depth: float = 3.0
+    weight_visible: float = 3.0
+    weight_ang_vel: float = 0.01
+    weight_height: float = 10.0
+    success_center_error: float = 0.05
+    success_depth_error_m: float = 0.5
+
+
+REWARD_TERMS: tuple[str, ...] = ("center", "depth", "visible", "ang_vel", "height")
+"""Names of the reward terms, in kernel order."""
+
+
+@dataclass(frozen=True)
+class ConditionsConfig:
+    """Evaluation-time conditions (SPEC 7.3-7.5); the defaults are nominal."""
+
+    motion: MotionMode = "static"
+    motion_freq_hz: float = 0.25
+    lateral_amplitude_m: float = 0.60
+    helix_depth_amplitude_m: float = 0.45
+    helix_vertical_amplitude_m: float = 0.35
+    action_noise_std: float = 0.0
+    """Gaussian noise added to the normalised action before clipping and smoothing."""
+    cue_noise_std: float = 0.0
+    """Gaussian noise added to the observed cue (u, v, d) when visible."""
+    cue_dropout_prob: float = 0.0
+    """Probability per step that the observed cue is removed (zeroed, as not visible)."""
+    focal_scale: float = 1.0
+    """Scale of the camera's focal length at evaluation."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines one vectorised environment."""
+
+    num_envs: int = 1024
+    device: str = "cpu"
+    seed: int = 0
+    obs: ObsVariant = "full"
+    privileged_critic: bool = True
+    """The critic also sees the target in the body frame, the true depth and visibility."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    reset: ResetConfig = field(default_factory=ResetConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+    task: TaskParams = field(default_factory=TaskParams)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    conditions: ConditionsConfig = field(default_factory=ConditionsConfig)
+
+    @property
+    def num_obs(self) -> int:
+        return OBS_DIMS[self.obs]
+
+
+def replace(cfg, **changes):
+    """`dataclasses.replace` that also accepts dotted keys (`"reward.weight_center"`)."""
+    nested: dict[str, dict] = {}
+    flat: dict = {}
+    for key, value in changes.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            flat[key] = value
+    for head, sub in nested.items():
+        flat[head] = replace(flat.get(head, getattr(cfg, head)), **sub)
+    return dataclasses.replace(cfg, **flat)
+
+
+def to_dict(cfg) -> dict:
+    """A plain (JSON-able) dict of a config tree."""
+    return dataclasses.asdict(cfg)
+
+
+class ConfigError(ValueError):
+    """A configuration value out of range; the message names the field."""
+
+
+def validate_env_config(cfg: EnvConfig) -> None:
+    """Refuse values that would make the environment meaningless, naming the field."""
+    checks = [
+        (isinstance(cfg.num_envs, int) and cfg.num_envs >= 1, f"num_envs must be a positive integer, got {cfg.num_envs}"),
+        (cfg.obs in OBS_DIMS, f"obs must be one of {', '.join(OBS_DIMS)}, got '{cfg.obs}'"),
+        (cfg.perception.mode in ("rasterised", "raytraced"), f"perception.mode must be rasterised or raytraced, got '{cfg.perception.mode}'"),
+        (cfg.sim.physics_dt_s > 0.0, f"sim.physics_dt_s must be positive, got {cfg.sim.physics_dt_s}"),
+        (cfg.sim.decimation >= 1, f"sim.decimation must be at least 1, got {cfg.sim.decimation}"),
+        (cfg.sim.max_episode_steps >= 1, f"sim.episode_length_s gives no policy step: {cfg.sim.episode_length_s}"),
+        (cfg.sim.solver in ("xpbd", "semi_implicit"), f"sim.solver must be xpbd or semi_implicit, got '{cfg.sim.solver}'"),
+        (cfg.conditions.motion in ("static", "lateral", "helix"), f"conditions.motion must be static, lateral or helix, got '{cfg.conditions.motion}'"),
+        (cfg.conditions.action_noise_std >= 0.0, f"conditions.action_noise_std must be >= 0, got {cfg.conditions.action_noise_std}"),
+        (cfg.conditions.cue_noise_std >= 0.0, f"conditions.cue_noise_std must be >= 0, got {cfg.conditions.cue_noise_std}"),
+        (0.0 <= cfg.conditions.cue_dropout_prob <= 1.0, f"conditions.cue_dropout_prob must be in [0, 1], got {cfg.conditions.cue_dropout_prob}"),
+        (cfg.conditions.focal_scale > 0.0, f"conditions.focal_scale must be positive, got {cfg.conditions.focal_scale}"),
+        (cfg.perception.depth_range_m > 0.0, f"perception.depth_range_m must be positive, got {cfg.perception.depth_range_m}"),
+        (cfg.perception.min_visible_px >= 1, f"perception.min_visible_px must be at least 1, got {cfg.perception.min_visible_px}"),
+        (0.0 < cfg.task.action_limit <= 1.0, f"task.action_limit must be in (0, 1], got {cfg.task.action_limit}"),
+        (0.0 <= cfg.task.smoothing_alpha < 1.0, f"task.smoothing_alpha must be in [0, 1), got {cfg.task.smoothing_alpha}"),
+        (cfg.task.moment_scale_nm >= 0.0, f"task.moment_scale_nm must be >= 0, got {cfg.task.moment_scale_nm}"),
+        (cfg.task.target_max_depth_m >= cfg.reset.target_min_depth_m, f"task.target_max_depth_m ({cfg.task.target_max_depth_m}) is below reset.target_min_depth_m ({cfg.reset.target_min_depth_m})"),
+        (cfg.termination.min_height_m < cfg.reset.spawn_height_m < cfg.termination.max_height_m, "reset.spawn_height_m must lie between the termination heights"),
+        (cfg.reward.center_scale > 0.0 and cfg.reward.depth_scale_m > 0.0, "reward.center_scale and reward.depth_scale_m must be positive"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(message)

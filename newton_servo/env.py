@@ -1,0 +1,355 @@
+"""The vectorised servo environment: an rsl-rl `VecEnv` over Newton and Warp.
+
+`step()` follows the IsaacLab skeleton: actions -> decimation x (wrench, physics substep) -> target
+motion -> body state and cue -> rewards, died vs time-out -> reset of done environments -> their cue
+-> observations. Everything inside runs as Warp kernels on preallocated buffers, with no host sync,
+and on CUDA as one captured graph. Torch tensors are zero-copy views of the Warp buffers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+import newton
+from rsl_rl.env import VecEnv
+
+from newton_servo.config import REWARD_TERMS, ConditionsConfig, EnvConfig, TaskParams, validate_env_config
+from newton_servo.kernels.body_state import launch_compute_body_state
+from newton_servo.kernels.dynamics import launch_apply_body_wrench, launch_process_actions
+from newton_servo.kernels.params import EPISODE_FIELDS, MOTION_CODES, RuntimeParams, TaskConsts
+from newton_servo.kernels.task import compute_observations, compute_rewards, move_targets, reset_envs
+from newton_servo.kernels.episode_log import LOG_KEYS, launch_summarise_episodes
+from newton_servo.model import ServoModel, build_servo_model
+from newton_servo.perception import make_perception
+
+POLICY_COLUMNS = {
+    "full": list(range(12)),
+    "no_depth": list(range(11)),
+    "no_proprio": [9, 10, 11],
+    "state_only": list(range(9)),
+}
+"""Which of the 12 observation entries [v_b, omega_b, g_b, u, v, d] each variant keeps (SPEC 3)."""
+PRIVILEGED_DIM = 5
+"""Critic extras: target position in the body frame (3), true normalised depth, visibility."""
+
+
+def seed_rng_states(seed: int, num_envs: int) -> np.ndarray:
+    """A distinct, reproducible 32-bit RNG state per environment."""
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E7F0])
+    return ss.generate_state(num_envs, dtype=np.uint32)
+
+
+class ServoEnv(VecEnv):
+    """`num_envs` quadrotors keeping a coloured target centred at a set distance."""
+
+    num_actions = 4
+
+    def __init__(self, cfg: EnvConfig, servo: ServoModel | None = None):
+        validate_env_config(cfg)
+        self.cfg = cfg
+        self.device = cfg.device
+        self.num_envs = cfg.num_envs
+        self.max_episode_length = cfg.sim.max_episode_steps
+        self.servo = servo if servo is not None else build_servo_model(cfg)
+        self.model = self.servo.model
+        dev = self.device
+        n = self.num_envs
+        if cfg.sim.solver == "xpbd":
+            self.solver = newton.solvers.SolverXPBD(self.model, iterations=1, angular_damping=0.0)
+        else:
+            self.solver = newton.solvers.SolverSemiImplicit(self.model, angular_damping=0.0)
+        self.states = [self.model.state(), self.model.state()]
+        self.control = self.model.control()
+        self.consts = self._make_consts()
+        self.params = wp.zeros(1, dtype=RuntimeParams, device=dev)
+        self.task_params = cfg.task
+        self.conditions = cfg.conditions
+        self._write_params()
+        cam = self.servo.scene.camera
+        self.cam_mount_b = wp.transform(wp.vec3(*cam.mount_pos_b), wp.quat(*cam.mount_quat_b))
+
+        z = lambda *shape, dtype=wp.float32: wp.zeros(shape if len(shape) > 1 else shape[0], dtype=dtype, device=dev)  # noqa: E731
+        self.actions = z(n, 4)  # (N, 4) policy action
+        self.smoothed = z(n, 4)  # (N, 4) smoothed, clipped action a~
+        self.wrench_b = z(n, dtype=wp.spatial_vector)  # (N,) body-frame (force, torque) [N, N m]
+        self.body = {
+            "pos_w": z(n, dtype=wp.vec3),  # (N, 3) [m]
+            "lin_vel_b": z(n, dtype=wp.vec3),  # (N, 3) [m/s]
+            "ang_vel_b": z(n, dtype=wp.vec3),  # (N, 3) [rad/s]
+            "gravity_b": z(n, dtype=wp.vec3),  # (N, 3) unit
+            "target_pos_b": z(n, dtype=wp.vec3),  # (N, 3) [m]
+            "cam_xform_w": z(n, dtype=wp.transform),  # (N,)
+        }
+        self.target_anchor_w = z(n, dtype=wp.vec3)  # (N, 3) target reset position [m]
+        self.episode_length = z(n, dtype=wp.int32)  # (N,) policy steps in the current episode
+        self.episodes_done = z(n, dtype=wp.int32)  # (N,) finished episodes since the last reset()
+        self.ep_acc = z(n, EPISODE_FIELDS)  # (N, E) running episode record
+        self.ep_last = z(n, EPISODE_FIELDS)  # (N, E) last finished episode
+        self.ep_first = z(n, EPISODE_FIELDS)  # (N, E) first finished episode (evaluation)
+        self.reward = z(n)  # (N,)
+        self.terms = z(n, len(REWARD_TERMS))  # (N, 5) weighted reward terms x dt
+        self.done = z(n)  # (N,)
+        self.time_out = z(n)  # (N,)
+        self.reset_mask = z(n, dtype=wp.int32)  # (N,) 1 where reset this step
+        self.step_log = z(EPISODE_FIELDS + 1)  # sums over episodes finished this step, then their count
+        self.log_acc = z(EPISODE_FIELDS + 1)  # decayed sums over recently finished episodes
+        self.log_values = z(len(LOG_KEYS))  # LOG_KEYS values
+        self.rng_state = wp.array(seed_rng_states(cfg.seed, n), dtype=wp.uint32, device=dev)
+        self.policy_columns = wp.array(np.array(POLICY_COLUMNS[cfg.obs], dtype=np.int32), dtype=wp.int32, device=dev)
+        self.num_obs = len(POLICY_COLUMNS[cfg.obs])
+        self.num_critic_obs = self.num_obs + (PRIVILEGED_DIM if cfg.privileged_critic else 0)
+        self.obs_full = z(n, 12)  # (N, 12) the full observation (the classical controllers read this)
+        self.obs_policy = z(n, self.num_obs)  # (N, D)
+        self.obs_critic = z(n, self.num_critic_obs)  # (N, Dc)
+        self.perception = make_perception(self.servo, cfg.perception, n, dev)
+        if cfg.conditions.focal_scale != 1.0:
+            self.perception.set_focal_scale(cfg.conditions.focal_scale)
+
+        t = wp.to_torch
+        self.actions_t = t(self.actions)
+        self.reward_t = t(self.reward)
+        self.done_t = t(self.done)
+        self.time_out_t = t(self.time_out)
+        self.episode_length_t = t(self.episode_length)
+        self.obs_full_t = t(self.obs_full)
+        # rsl-rl keeps a reference to the observations it acted on until after the next step: alternate
+        # between two output buffers so a step never overwrites them.
+        self._obs_out = [
+            TensorDict(
+                {"policy": torch.zeros(n, self.num_obs, device=dev), "critic": torch.zeros(n, self.num_critic_obs, device=dev)},
+                batch_size=[n],
+            )
+            for _ in range(2)
+        ]
+        self._flip = 0
+        self._graph = None
+        if wp.get_device(dev).is_cuda:
+            torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(dev)))
+        self.reset()
+        if wp.get_device(dev).is_cuda and cfg.sim.use_cuda_graph and self._graph_capturable():
+            with wp.ScopedCapture(device=dev) as capture:
+                self._simulate()
+            self._graph = capture.graph
+            # capture recorded one step's launches but did not run them on the data: restore the reset state
+            self.reset()
+
+    # ----------------------------------------------------------------------------------------------
+    # rsl-rl VecEnv contract
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """(N,) int32 policy steps taken in the current episode."""
+        return self.episode_length_t
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.episode_length_t.copy_(value)
+
+    def get_observations(self) -> TensorDict:
+        return self._obs_out[self._flip]
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Advance every environment by one policy step (decimation physics substeps)."""
+        self.actions_t.copy_(actions)
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._simulate()
+        extras = {"time_outs": self.time_out_t, "log": self._log_dict()}
+        return self._publish_obs(), self.reward_t, self.done_t, extras
+
+    # ----------------------------------------------------------------------------------------------
+    # run-time changes (between steps)
+    def set_task_params(self, task: TaskParams) -> None:
+        """Change the curriculum-controlled parameters (SPEC 5) without a rebuild."""
+        self.task_params = task
+        self._write_params()
+
+    def set_conditions(self, conditions: ConditionsConfig) -> None:
+        """Change target motion, perturbations and focal scale (SPEC 7) without a rebuild."""
+        validate_env_config(type(self.cfg)(**{**self.cfg.__dict__, "conditions": conditions}))
+        self.conditions = conditions
+        self._write_params()
+        self.perception.set_focal_scale(conditions.focal_scale)
+
+    def reset(self, seed: int | None = None) -> TensorDict:
+        """Reset every environment (and, with `seed`, reseed); clears the evaluation records."""
+        if seed is not None:
+            self.rng_state.assign(seed_rng_states(seed, self.num_envs))
+        self.done.fill_(1.0)
+        self.episodes_done.zero_()
+        self.ep_first.zero_()
+        self.ep_last.zero_()
+        self.log_acc.zero_()
+        self.log_values.zero_()
+        self.time_out.zero_()
+        self._reset_done()
+        self.perception.compute(self.states[0], self.body["cam_xform_w"])
+        self._observe()
+        self.done.zero_()
+        wp.synchronize_device(self.device)
+        return self._publish_obs()
+
+    def place(self, drone_pos_w, target_pos_w, drone_quat_xyzw=None, lin_vel_w=None, ang_vel_w=None) -> TensorDict:
+        """Put every drone and target at the given poses (arrays of num_envs rows, world frame, [m], [m/s],
+        [rad/s]) and refresh the cues and observations. For tests, scripted evaluations and replays."""
+        n, sv = self.num_envs, self.servo
+        state = self.states[0]
+        q = state.body_q.numpy()
+        qd = state.body_qd.numpy()
+        drone = np.arange(n) * sv.bodies_per_world + sv.drone_body
+        target = np.arange(n) * sv.bodies_per_world + sv.target_body
+        q[drone, :3] = np.asarray(drone_pos_w, dtype=np.float32).reshape(n, 3)
+        q[drone, 3:] = [0, 0, 0, 1] if drone_quat_xyzw is None else np.asarray(drone_quat_xyzw).reshape(n, 4)
+        q[target, :3] = np.asarray(target_pos_w, dtype=np.float32).reshape(n, 3)
+        q[target, 3:] = [0, 0, 0, 1]
+        qd[drone, :3] = 0.0 if lin_vel_w is None else np.asarray(lin_vel_w).reshape(n, 3)
+        qd[drone, 3:] = 0.0 if ang_vel_w is None else np.asarray(ang_vel_w).reshape(n, 3)
+        qd[target] = 0.0
+        state.body_q.assign(q)
+        state.body_qd.assign(qd)
+        self.target_anchor_w.assign(np.asarray(target_pos_w, dtype=np.float32).reshape(n, 3))
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+        self.perception.compute(state, self.body["cam_xform_w"])
+        self._observe()
+        return self._publish_obs()
+
+    def render_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-frame RGB (N, H, W, 3) uint8 and forward depth (N, H, W) [m] of the current state; the
+        rasterised path draws every pixel for this (training draws only the target's region)."""
+        self.perception.render(self.states[0], self.body["cam_xform_w"], self.perception.no_mask, full_frame=True)
+        rgba = self.perception.color.numpy().view(np.uint8).reshape(self.num_envs, self.perception.height,
+                                                                     self.perception.width, 4)
+        return rgba[..., :3].copy(), self.perception.depth.numpy().copy()
+
+    # ----------------------------------------------------------------------------------------------
+    # the step
+    def _simulate(self) -> None:
+        cfg = self.cfg
+        s = self.states
+        self.step_log.zero_()
+        launch_process_actions(self.actions, self.params, self.consts, self.rng_state, self.smoothed, self.wrench_b)
+        for k in range(cfg.sim.decimation):
+            src, dst = s[k % 2], s[(k + 1) % 2]
+            launch_apply_body_wrench(src, self.wrench_b, self.servo.bodies_per_world, self.servo.drone_body)
+            self.solver.step(src, dst, self.control, None, cfg.sim.physics_dt_s)
+        if cfg.sim.decimation % 2 == 1:
+            wp.copy(s[0].body_q, s[1].body_q)
+            wp.copy(s[0].body_qd, s[1].body_qd)
+        state = s[0]
+        sv = self.servo
+        wp.launch(
+            move_targets, dim=self.num_envs,
+            inputs=[self.target_anchor_w, self.episode_length, self.params, self.consts, sv.bodies_per_world, sv.target_body],
+            outputs=[state.body_q, state.body_qd], device=self.device,
+        )
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+        self.perception.compute(state, self.body["cam_xform_w"])
+        self._rewards_and_dones()
+        self._reset_done()
+        self.perception.compute(state, self.body["cam_xform_w"], self.reset_mask)
+        self._observe()
+
+    def _rewards_and_dones(self) -> None:
+        """Reward terms and terminations of the current state and cue; finished episodes to the logs."""
+        sv, b, state = self.servo, self.body, self.states[0]
+        wp.launch(
+            compute_rewards, dim=self.num_envs,
+            inputs=[state.body_q, state.body_qd, sv.bodies_per_world, sv.drone_body, b["pos_w"], b["ang_vel_b"],
+                    b["gravity_b"], self.perception.cue, self.consts, self.episode_length, self.ep_acc, self.episodes_done],
+            outputs=[self.reward, self.terms, self.done, self.time_out, self.ep_last, self.ep_first, self.step_log],
+            device=self.device,
+        )
+        launch_summarise_episodes(self.step_log, self.log_acc, self.log_values)
+
+    def _reset_done(self) -> None:
+        """Re-draw the environments flagged in `done`, then refresh their body state."""
+        sv = self.servo
+        state = self.states[0]
+        wp.launch(
+            reset_envs, dim=self.num_envs,
+            inputs=[self.done, self.params, self.consts, sv.bodies_per_world, sv.drone_body, sv.target_body],
+            outputs=[self.rng_state, state.body_q, state.body_qd, self.smoothed, self.ep_acc, self.episode_length,
+                     self.target_anchor_w, self.reset_mask],
+            device=self.device,
+        )
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+
+    def _observe(self) -> None:
+        b = self.body
+        wp.launch(
+            compute_observations, dim=self.num_envs,
+            inputs=[b["lin_vel_b"], b["ang_vel_b"], b["gravity_b"], b["target_pos_b"], self.perception.cue,
+                    self.params, self.consts, self.policy_columns],
+            outputs=[self.rng_state, self.obs_full, self.obs_policy, self.obs_critic],
+            device=self.device,
+        )
+
+    def _publish_obs(self) -> TensorDict:
+        self._flip ^= 1
+        out = self._obs_out[self._flip]
+        out["policy"].copy_(wp.to_torch(self.obs_policy))
+        out["critic"].copy_(wp.to_torch(self.obs_critic))
+        return out
+
+    def _log_dict(self) -> dict[str, torch.Tensor]:
+        values = wp.to_torch(self.log_values).clone()
+        return dict(zip(LOG_KEYS, values.unbind()))
+
+    def _graph_capturable(self) -> bool:
+        return wp.is_mempool_enabled(wp.get_device(self.device))
+
+    def _write_params(self) -> None:
+        t, c = self.task_params, self.conditions
+        p = RuntimeParams()
+        p.target_max_depth_m = t.target_max_depth_m
+        p.target_max_lateral_m = t.target_max_lateral_m
+        p.target_max_vertical_m = t.target_max_vertical_m
+        p.action_limit = t.action_limit
+        p.moment_scale_nm = t.moment_scale_nm
+        p.smoothing_alpha = t.smoothing_alpha
+        p.motion = MOTION_CODES[c.motion]
+        p.motion_omega_rad_s = 2.0 * np.pi * c.motion_freq_hz
+        p.lateral_amplitude_m = c.lateral_amplitude_m
+        p.helix_depth_amplitude_m = c.helix_depth_amplitude_m
+        p.helix_vertical_amplitude_m = c.helix_vertical_amplitude_m
+        p.action_noise_std = c.action_noise_std
+        p.cue_noise_std = c.cue_noise_std
+        p.cue_dropout_prob = c.cue_dropout_prob
+        self.params.assign([p])
+
+    def _make_consts(self) -> TaskConsts:
+        cfg, sv = self.cfg, self.servo
+        c = TaskConsts()
+        c.policy_dt_s = cfg.sim.policy_dt_s
+        c.max_episode_steps = cfg.sim.max_episode_steps
+        c.max_thrust_n = sv.scene.thrust_to_weight * sv.mass_kg * sv.gravity_mps2
+        r, term, rw = cfg.reset, cfg.termination, cfg.reward
+        c.spawn_height_m = r.spawn_height_m
+        c.yaw_range_rad = r.yaw_range_rad
+        c.lin_vel_range_mps = r.lin_vel_range_mps
+        c.target_min_depth_m = r.target_min_depth_m
+        c.min_height_m = term.min_height_m
+        c.max_height_m = term.max_height_m
+        c.min_up_z = term.min_up_z
+        c.desired_depth_m = rw.desired_depth_m
+        c.depth_range_m = cfg.perception.depth_range_m
+        c.center_scale = rw.center_scale
+        c.depth_scale_m = rw.depth_scale_m
+        c.safe_height_min_m = rw.safe_height_min_m
+        c.safe_height_max_m = rw.safe_height_max_m
+        c.weight_center = rw.weight_center
+        c.weight_depth = rw.weight_depth
+        c.weight_visible = rw.weight_visible
+        c.weight_ang_vel = rw.weight_ang_vel
+        c.weight_height = rw.weight_height
+        c.success_center_error = rw.success_center_error
+        c.success_depth_error_m = rw.success_depth_error_m
+        return c
+
+    @property
+    def hover_action(self) -> float:
+        """a_T that holds altitude: 2 / rho - 1."""
+        return 2.0 / self.servo.scene.thrust_to_weight - 1.0
