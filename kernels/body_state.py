@@ -26,6 +26,7 @@ def compute_body_state(
     drone_body: int,
     target_body: int,
     cam_mount_b: wp.transform,
+    env_mask: wp.array[wp.int32],
     # outputs
     pos_w: wp.array[wp.vec3],
     lin_vel_b: wp.array[wp.vec3],
@@ -34,8 +35,11 @@ def compute_body_state(
     target_pos_b: wp.array[wp.vec3],
     cam_xform_w: wp.array[wp.transform],
 ):
-    """One thread per environment."""
+    """One thread per environment (only those set in `env_mask`, unless it is empty)."""
     env = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
     b = env * bodies_per_world + drone_body
     X = body_q[b]
     qd = body_qd[b]
@@ -50,12 +54,12 @@ def compute_body_state(
     cam_xform_w[env] = wp.transform_multiply(X, cam_mount_b)
 
 
-def launch_compute_body_state(state, bodies_per_world, drone_body, target_body, cam_mount_b, out):
-    """Launcher of `compute_body_state`; `out` holds the output arrays by name."""
+def launch_compute_body_state(state, bodies_per_world, drone_body, target_body, cam_mount_b, env_mask, out):
+    """Launcher of `compute_body_state`; `out` holds the output arrays by name, an empty mask means all."""
     wp.launch(
         compute_body_state,
         dim=out["pos_w"].shape[0],
-        inputs=[state.body_q, state.body_qd, bodies_per_world, drone_body, target_body, cam_mount_b],
+        inputs=[state.body_q, state.body_qd, bodies_per_world, drone_body, target_body, cam_mount_b, env_mask],
         outputs=[
             out["pos_w"],
             out["lin_vel_b"],

@@ -46,75 +46,94 @@ def matches_target(rgba: wp.uint32, target_hue_deg: float, hue_tol_deg: float, m
 
 
 @wp.kernel
-def segment_target_cues(
+def accumulate_target_moments(
     color: wp.array3d[wp.uint32],
     depth: wp.array3d[wp.float32],
     roi: wp.array[wp.vec4i],
-    intrinsics: wp.array[wp.vec4],
     env_mask: wp.array[wp.int32],
     target_hue_deg: float,
     hue_tol_deg: float,
     min_chroma: float,
+    row_stride: int,
+    # outputs
+    moments: wp.array[wp.vec4],
+):
+    """Thread (env, r) segments the ROI rows r, r + R, ...: adds (count, sum x, sum y, sum depth) of its
+    mask pixels to `moments[env]` (zeroed beforehand). R = H on a GPU, 1 on a CPU."""
+    env, r = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    box = roi[env]
+    n = float(0.0)
+    sx = float(0.0)
+    sy = float(0.0)
+    sd = float(0.0)
+    prev = wp.uint32(0)
+    prev_match = bool(False)  # colour 0 (nothing drawn) never matches
+    for j in range(box[1] + r, box[3] + 1, row_stride):
+        for i in range(box[0], box[2] + 1):
+            c = color[env, j, i]
+            if c != prev:  # neighbouring pixels mostly share a colour: test each new one once
+                prev = c
+                prev_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
+            if prev_match:
+                n += 1.0
+                sx += float(i) + 0.5
+                sy += float(j) + 0.5
+                sd += depth[env, j, i]
+    if n > 0.0:
+        wp.atomic_add(moments, env, wp.vec4(n, sx, sy, sd))
+
+
+@wp.kernel
+def finalize_cues(
+    moments: wp.array[wp.vec4],
+    intrinsics: wp.array[wp.vec4],
+    env_mask: wp.array[wp.int32],
+    width: int,
+    height: int,
     min_visible_px: int,
     depth_range_m: float,
     # outputs
     cue: wp.array[wp.vec4],
     pixel_count: wp.array[wp.int32],
 ):
-    """One thread per environment: mask moments over the ROI -> cue = (u, v, d, visible)."""
+    """Mask moments -> cue = (u, v, d, visible), zero when fewer than `min_visible_px` pixels."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    height = color.shape[1]
-    width = color.shape[2]
-    box = roi[env]
-    n = int(0)
-    sx = float(0.0)
-    sy = float(0.0)
-    sd = float(0.0)
-    for j in range(box[1], box[3] + 1):
-        for i in range(box[0], box[2] + 1):
-            if matches_target(color[env, j, i], target_hue_deg, hue_tol_deg, min_chroma):
-                n += 1
-                sx += float(i) + 0.5
-                sy += float(j) + 0.5
-                sd += depth[env, j, i]
+    m = moments[env]
+    n = int(m[0] + 0.5)
     pixel_count[env] = n
     if n >= min_visible_px:
         k = intrinsics[0]
-        inv_n = 1.0 / float(n)
+        inv_n = 1.0 / m[0]
         cue[env] = wp.vec4(
-            (sx * inv_n - k[2]) / float(width),
-            (sy * inv_n - k[3]) / float(height),
-            sd * inv_n / depth_range_m,
-            1.0,
+            (m[1] * inv_n - k[2]) / float(width), (m[2] * inv_n - k[3]) / float(height), m[3] * inv_n / depth_range_m, 1.0
         )
     else:
         cue[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
 
 
-def launch_segment_target_cues(
-    color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, cue, pixel_count
-):
-    """Launcher of `segment_target_cues`; `pcfg` is a `PerceptionConfig`."""
+def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, moments, cue, pixel_count):
+    """Launcher of `accumulate_target_moments` then `finalize_cues`; `pcfg` is a `PerceptionConfig`."""
+    from newton_servo.kernels.rasterize import rows_per_env  # noqa: PLC0415
+
+    n, height, width = color.shape
+    dev = color.device
+    moments.zero_()
     wp.launch(
-        segment_target_cues,
-        dim=color.shape[0],
-        inputs=[
-            color,
-            depth,
-            roi,
-            intrinsics,
-            env_mask,
-            float(target_hue_deg),
-            float(pcfg.hue_tolerance_deg),
-            float(pcfg.min_chroma),
-            int(pcfg.min_visible_px),
-            float(pcfg.depth_range_m),
-        ],
-        outputs=[cue, pixel_count],
-        device=color.device,
+        accumulate_target_moments, dim=(n, rows_per_env(dev, height)),
+        inputs=[color, depth, roi, env_mask, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
+                float(pcfg.min_chroma), rows_per_env(dev, height)],
+        outputs=[moments], device=dev,
+    )
+    wp.launch(
+        finalize_cues, dim=n,
+        inputs=[moments, intrinsics, env_mask, width, height, int(pcfg.min_visible_px), float(pcfg.depth_range_m)],
+        outputs=[cue, pixel_count], device=dev,
     )
 
 

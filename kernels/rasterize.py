@@ -2,11 +2,12 @@
 
 Per environment, only the pixels that a target-coloured primitive can cover are drawn: the region of
 interest (ROI) is the union of the exact image-space bounds of those primitives' bounding spheres.
-Every primitive of the world (spheres, boxes, planes) is then drawn into the ROI, each over its own
-projected bounds, with a depth test, so the nearest surface wins and an occluder of another colour
-hides the target. Each primitive is moved into the camera frame once, so a pixel costs one ray
-test per primitive. Pixels outside the ROI are left as they were; `roi_full` draws the whole frame
-(for pictures and tests).
+`project_primitives` (one thread per environment) moves every primitive of the world (spheres,
+boxes, planes) into the camera frame once and bounds it in pixels; `rasterize_rows` then gives each
+ROI pixel the nearest primitive whose bounds contain it, so an occluder of another colour hides the
+target. On a GPU every image row is its own thread (a thread per environment would serialise the
+memory traffic of its whole ROI); on a CPU one thread loops over an environment's rows. Pixels
+outside the ROI are left as they were; `roi_full` draws the whole frame (for pictures and tests).
 
 Camera frame (USD / SensorCamera convention): x right, y up, looking along -z. Image rows grow down,
 pixel (i, j) has its centre at (i + 0.5, j + 0.5), and the ray through it is
@@ -22,6 +23,24 @@ PRIM_BOX = wp.constant(1)
 PRIM_PLANE = wp.constant(2)
 
 NO_HIT = wp.constant(1.0e10)
+KIND_INFINITE_PLANE = wp.constant(3)
+
+
+@wp.struct
+class CamPrim:
+    """A primitive in one camera's frame, set up so that a pixel's ray test is a few multiply-adds.
+
+    A ray is t d with d = (dx, dy, -1) from the camera origin; in the primitive's frame it is
+    o_l + t d_l with d_l = dx ex + dy ey - ez (ex, ey, ez: the camera axes in the primitive frame).
+    """
+
+    kind: int  # PRIM_SPHERE, PRIM_BOX, PRIM_PLANE, or KIND_INFINITE_PLANE
+    c: wp.vec3  # sphere centre / plane normal n (camera frame)
+    s: float  # sphere |c|^2 - r^2 / plane n . p
+    o_l: wp.vec3
+    ex: wp.vec3
+    ey: wp.vec3
+    ez: wp.vec3
 
 
 @wp.func
@@ -127,17 +146,6 @@ def project_bounds(c: wp.vec3, r: float, k: wp.vec4, width: int, height: int, ne
 
 
 @wp.func
-def depth_test_write(
-    color: wp.array3d[wp.uint32], depth: wp.array3d[wp.float32], env: int, j: int, i: int, t: float, rgba: wp.uint32
-):
-    """Keep the nearer surface: depth 0 means nothing drawn yet."""
-    old = depth[env, j, i]
-    if old == 0.0 or t < old:
-        depth[env, j, i] = t
-        color[env, j, i] = rgba
-
-
-@wp.func
 def bound_radius(kind: int, size: wp.vec3) -> float:
     if kind == PRIM_BOX:
         return wp.length(size)
@@ -145,7 +153,7 @@ def bound_radius(kind: int, size: wp.vec3) -> float:
 
 
 @wp.kernel
-def rasterize_primitives(
+def project_primitives(
     cam_xform_w: wp.array[wp.transform],
     intrinsics: wp.array[wp.vec4],
     body_q: wp.array[wp.transform],
@@ -154,134 +162,168 @@ def rasterize_primitives(
     prim_body: wp.array[wp.int32],
     prim_xform: wp.array[wp.transform],
     prim_size: wp.array[wp.vec3],
-    prim_color: wp.array[wp.uint32],
     prim_candidate: wp.array[wp.int32],
     env_mask: wp.array[wp.int32],
     near_clip: float,
     roi_full: int,
+    height: int,
+    width: int,
     # outputs
     roi: wp.array[wp.vec4i],
-    color: wp.array3d[wp.uint32],
-    depth: wp.array3d[wp.float32],
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
 ):
-    """One thread per environment: ROI of the target-coloured primitives, then a z-buffered draw of
-    every primitive over its own bounds within the ROI (depth 0 and colour 0 mean no surface)."""
+    """One thread per environment: each primitive's pose in the camera frame and its pixel bounds
+    within the ROI, which is the union of the target-coloured primitives' bounds (empty if none)."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    height = color.shape[1]
-    width = color.shape[2]
     k = intrinsics[0]
     cam_inv = wp.transform_inverse(cam_xform_w[env])
     world_body0 = env * bodies_per_world
-    box = wp.vec4i(width, height, -1, -1)
     valid = True
     for c in range(7):
         if not wp.isfinite(cam_inv[c]):
             valid = False
+    box = wp.vec4i(width, height, -1, -1)
+    if not valid:
+        roi[env] = box
+        return
     if roi_full != 0:
         box = wp.vec4i(0, 0, width - 1, height - 1)
-    elif valid:
-        for p in range(prim_kind.shape[0]):
-            if prim_candidate[p] != 0:
-                X = wp.transform_multiply(cam_inv, prim_world_xform(body_q, world_body0, prim_body[p], prim_xform[p]))
-                b = project_bounds(wp.transform_get_translation(X), bound_radius(prim_kind[p], prim_size[p]), k,
-                                   width, height, near_clip)
-                if b[2] >= b[0] and b[3] >= b[1]:
-                    box = wp.vec4i(wp.min(box[0], b[0]), wp.min(box[1], b[1]), wp.max(box[2], b[2]), wp.max(box[3], b[3]))
-    roi[env] = box
-    if not valid:
-        return
-    for j in range(box[1], box[3] + 1):
-        for i in range(box[0], box[2] + 1):
-            color[env, j, i] = wp.uint32(0)
-            depth[env, j, i] = 0.0
-    inv_fx = 1.0 / k[0]
-    inv_fy = 1.0 / k[1]
     for p in range(prim_kind.shape[0]):
         X = wp.transform_multiply(cam_inv, prim_world_xform(body_q, world_body0, prim_body[p], prim_xform[p]))
-        c_c = wp.transform_get_translation(X)
-        q_c = wp.transform_get_rotation(X)
-        kind = prim_kind[p]
-        size = prim_size[p]
-        b = box
-        if kind != PRIM_PLANE:
-            pb = project_bounds(c_c, bound_radius(kind, size), k, width, height, near_clip)
-            b = wp.vec4i(wp.max(box[0], pb[0]), wp.max(box[1], pb[1]), wp.min(box[2], pb[2]), wp.min(box[3], pb[3]))
-        # ray d = (dx, dy, -1): a hit's t is its forward depth. Per primitive, in the camera frame:
-        o_l = wp.quat_rotate_inv(q_c, -c_c)  # camera origin in the primitive frame
-        ex = wp.quat_rotate_inv(q_c, wp.vec3(1.0, 0.0, 0.0))  # R^T columns: d_l = dx ex + dy ey - ez
-        ey = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 1.0, 0.0))
-        ez = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 0.0, 1.0))
-        cc = wp.dot(c_c, c_c) - size[0] * size[0]  # sphere: |c|^2 - r^2
-        infinite_plane = kind == PRIM_PLANE and size[0] <= 0.0 and size[1] <= 0.0
-        n_c = wp.quat_rotate(q_c, wp.vec3(0.0, 0.0, 1.0))  # plane normal
-        n_dot_c = wp.dot(n_c, c_c)
-        rgba = prim_color[p]
-        # one loop per primitive kind, so the innermost loop has no dispatch
-        if kind == PRIM_SPHERE:
-            for j in range(b[1], b[3] + 1):
-                dy = -(float(j) + 0.5 - k[3]) * inv_fy
-                for i in range(b[0], b[2] + 1):
-                    dx = (float(i) + 0.5 - k[2]) * inv_fx
-                    dd = dx * dx + dy * dy + 1.0
-                    cd = c_c[0] * dx + c_c[1] * dy - c_c[2]
-                    disc = cd * cd - dd * cc
-                    if disc >= 0.0:
-                        sq = wp.sqrt(disc)
-                        t = (cd - sq) / dd
-                        if t <= near_clip:
-                            t = (cd + sq) / dd
-                        if t > near_clip:
-                            depth_test_write(color, depth, env, j, i, t, rgba)
-        elif infinite_plane:
-            for j in range(b[1], b[3] + 1):
-                dy = -(float(j) + 0.5 - k[3]) * inv_fy
-                for i in range(b[0], b[2] + 1):
-                    dx = (float(i) + 0.5 - k[2]) * inv_fx
-                    nd = n_c[0] * dx + n_c[1] * dy - n_c[2]
-                    if wp.abs(nd) > 1.0e-12:
-                        t = n_dot_c / nd
-                        if t > near_clip:
-                            depth_test_write(color, depth, env, j, i, t, rgba)
-        else:
-            for j in range(b[1], b[3] + 1):
-                dy = -(float(j) + 0.5 - k[3]) * inv_fy
-                for i in range(b[0], b[2] + 1):
-                    dx = (float(i) + 0.5 - k[2]) * inv_fx
-                    d_l = dx * ex + dy * ey - ez
+        prim_cam[env, p] = camera_primitive(prim_kind[p], prim_size[p], X)
+        b = wp.vec4i(0, 0, width - 1, height - 1)
+        if prim_kind[p] != PRIM_PLANE:
+            b = project_bounds(wp.transform_get_translation(X), bound_radius(prim_kind[p], prim_size[p]), k,
+                               width, height, near_clip)
+        prim_bounds[env, p] = b
+        if roi_full == 0 and prim_candidate[p] != 0 and b[2] >= b[0] and b[3] >= b[1]:
+            box = wp.vec4i(wp.min(box[0], b[0]), wp.min(box[1], b[1]), wp.max(box[2], b[2]), wp.max(box[3], b[3]))
+    roi[env] = box
+
+
+@wp.func
+def camera_primitive(kind: int, size: wp.vec3, X: wp.transform) -> CamPrim:
+    """Set up a primitive posed X in the camera frame for per-pixel ray tests."""
+    cp = CamPrim()
+    c_c = wp.transform_get_translation(X)
+    q_c = wp.transform_get_rotation(X)
+    cp.kind = kind
+    cp.c = c_c
+    cp.s = wp.dot(c_c, c_c) - size[0] * size[0]
+    if kind == PRIM_PLANE and size[0] <= 0.0 and size[1] <= 0.0:
+        cp.kind = KIND_INFINITE_PLANE
+        cp.c = wp.quat_rotate(q_c, wp.vec3(0.0, 0.0, 1.0))
+        cp.s = wp.dot(cp.c, c_c)
+    cp.o_l = wp.quat_rotate_inv(q_c, -c_c)
+    cp.ex = wp.quat_rotate_inv(q_c, wp.vec3(1.0, 0.0, 0.0))
+    cp.ey = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 1.0, 0.0))
+    cp.ez = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 0.0, 1.0))
+    return cp
+
+
+@wp.func
+def intersect_camera_primitive(cp: CamPrim, size: wp.vec3, dx: float, dy: float, near_clip: float) -> float:
+    """Forward depth t > near_clip of the ray t (dx, dy, -1) to the primitive, NO_HIT if it misses."""
+    t = NO_HIT
+    if cp.kind == PRIM_SPHERE:
+        dd = dx * dx + dy * dy + 1.0
+        cd = cp.c[0] * dx + cp.c[1] * dy - cp.c[2]
+        disc = cd * cd - dd * cp.s
+        if disc >= 0.0:
+            sq = wp.sqrt(disc)
+            t = (cd - sq) / dd
+            if t <= near_clip:
+                t = (cd + sq) / dd
+                if t <= near_clip:
                     t = NO_HIT
-                    if kind == PRIM_BOX:
-                        t = intersect_box(o_l, d_l, size, near_clip)
-                    else:
-                        t = intersect_plane(o_l, d_l, size, near_clip)
-                    if t < NO_HIT:
-                        depth_test_write(color, depth, env, j, i, t, rgba)
+    elif cp.kind == KIND_INFINITE_PLANE:
+        nd = cp.c[0] * dx + cp.c[1] * dy - cp.c[2]
+        if wp.abs(nd) > 1.0e-12:
+            t = cp.s / nd
+            if t <= near_clip:
+                t = NO_HIT
+    else:
+        d_l = dx * cp.ex + dy * cp.ey - cp.ez
+        if cp.kind == PRIM_BOX:
+            t = intersect_box(cp.o_l, d_l, size, near_clip)
+        else:
+            t = intersect_plane(cp.o_l, d_l, size, near_clip)
+    return t
+
+
+@wp.kernel
+def rasterize_rows(
+    intrinsics: wp.array[wp.vec4],
+    prim_kind: wp.array[wp.int32],
+    prim_size: wp.array[wp.vec3],
+    prim_color: wp.array[wp.uint32],
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
+    roi: wp.array[wp.vec4i],
+    env_mask: wp.array[wp.int32],
+    near_clip: float,
+    row_stride: int,
+    # outputs
+    color: wp.array3d[wp.uint32],
+    depth: wp.array3d[wp.float32],
+):
+    """Thread (env, r) draws the ROI rows r, r + R, ... (R threads per env): each pixel's nearest
+    primitive, colour 0 and depth 0 where there is none. R = H on a GPU, 1 on a CPU."""
+    env, r = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    box = roi[env]
+    k = intrinsics[0]
+    inv_fx = 1.0 / k[0]
+    inv_fy = 1.0 / k[1]
+    n_prims = prim_kind.shape[0]
+    for j in range(box[1] + r, box[3] + 1, row_stride):
+        dy = -(float(j) + 0.5 - k[3]) * inv_fy
+        for i in range(box[0], box[2] + 1):
+            dx = (float(i) + 0.5 - k[2]) * inv_fx
+            best_t = NO_HIT
+            best_p = int(-1)
+            for p in range(n_prims):
+                b = prim_bounds[env, p]
+                if i >= b[0] and i <= b[2] and j >= b[1] and j <= b[3]:
+                    t = intersect_camera_primitive(prim_cam[env, p], prim_size[p], dx, dy, near_clip)
+                    if t < best_t:
+                        best_t = t
+                        best_p = p
+            if best_p >= 0:
+                color[env, j, i] = prim_color[best_p]
+                depth[env, j, i] = best_t
+            else:
+                color[env, j, i] = wp.uint32(0)
+                depth[env, j, i] = 0.0
+
+
+def rows_per_env(device, height: int) -> int:
+    """Threads per environment of the row kernels: every row its own thread on a GPU, one loop on a CPU."""
+    return height if wp.get_device(device).is_cuda else 1
 
 
 def launch_rasterize_primitives(
-    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, env_mask, near_clip, roi_full, roi, color, depth
+    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, env_mask, near_clip, roi_full, roi, prim_cam,
+    prim_bounds, color, depth
 ):
-    """Launcher of `rasterize_primitives` (one thread per environment)."""
+    """Launcher of `project_primitives` then `rasterize_rows`."""
+    n, height, width = color.shape
+    dev = color.device
     wp.launch(
-        rasterize_primitives,
-        dim=cam_xform_w.shape[0],
-        inputs=[
-            cam_xform_w,
-            intrinsics,
-            body_q,
-            bodies_per_world,
-            prims.kind,
-            prims.body,
-            prims.xform,
-            prims.size,
-            prims.color,
-            prims.candidate,
-            env_mask,
-            float(near_clip),
-            int(roi_full),
-        ],
-        outputs=[roi, color, depth],
-        device=cam_xform_w.device,
+        project_primitives, dim=n,
+        inputs=[cam_xform_w, intrinsics, body_q, bodies_per_world, prims.kind, prims.body, prims.xform, prims.size,
+                prims.candidate, env_mask, float(near_clip), int(roi_full), height, width],
+        outputs=[roi, prim_cam, prim_bounds], device=dev,
+    )
+    wp.launch(
+        rasterize_rows, dim=(n, rows_per_env(dev, height)),
+        inputs=[intrinsics, prims.kind, prims.size, prims.color, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
+                rows_per_env(dev, height)],
+        outputs=[color, depth], device=dev,
     )

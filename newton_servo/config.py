@@ -236,3 +236,84 @@ def validate_env_config(cfg: EnvConfig) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
+
+
+def _field_types(cls) -> dict:
+    import typing  # noqa: PLC0415
+
+    return typing.get_type_hints(cls)
+
+
+def _coerce(value, hint, key: str):
+    """Check (and convert a CLI string) `value` for a field annotated `hint`."""
+    import json  # noqa: PLC0415
+    import typing  # noqa: PLC0415
+
+    origin = typing.get_origin(hint)
+    if isinstance(value, str) and hint is not str and origin is not typing.Literal:
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            pass
+    if origin is typing.Literal:
+        if value not in typing.get_args(hint):
+            raise ConfigError(f"{key} must be one of {', '.join(map(str, typing.get_args(hint)))}, got '{value}'")
+        return value
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], key)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        args = typing.get_args(hint)
+        item = args[0] if args else float
+        return tuple(_coerce(v, item, key) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        return str(value)
+    return value
+
+
+def apply_overrides(cfg, overrides: dict):
+    """A copy of `cfg` with dotted-key overrides (`{"env.reward.weight_center": 5}`), checked against the
+    field types; nested dicts are flattened first. Unknown fields are refused by name."""
+
+    def flatten(d, prefix=""):
+        for k, v in d.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                yield from flatten(v, key + ".")
+            else:
+                yield key, v
+
+    out = cfg
+    for key, value in flatten(overrides):
+        node, parts = out, key.split(".")
+        for i, name in enumerate(parts):
+            if not dataclasses.is_dataclass(node) or name not in {f.name for f in dataclasses.fields(node)}:
+                raise ConfigError(f"unknown config field '{key}'")
+            if i < len(parts) - 1:
+                node = getattr(node, name)
+        value = _coerce(value, _field_types(type(node))[parts[-1]], key)
+        if dataclasses.is_dataclass(getattr(node, parts[-1])):
+            raise ConfigError(f"'{key}' is a group of settings; set one of its fields")
+        out = replace(out, **{key: value})
+    return out
+
+
+def from_dict(cls, data: dict):
+    """Rebuild a config tree of type `cls` from `to_dict` output (unknown keys refused)."""
+    return apply_overrides(cls(), data)

@@ -47,8 +47,11 @@ class ServoEnv(VecEnv):
 
     num_actions = 4
 
-    def __init__(self, cfg: EnvConfig, servo: ServoModel | None = None):
+    def __init__(self, cfg: EnvConfig, servo: ServoModel | None = None, keep_final_obs: bool = False):
+        """`keep_final_obs`: also keep each step's observation before the auto-reset (`obs_final`), for
+        wrappers whose API returns the last observation of an episode (Gymnasium)."""
         validate_env_config(cfg)
+        self.keep_final_obs = keep_final_obs
         self.cfg = cfg
         self.device = cfg.device
         self.num_envs = cfg.num_envs
@@ -94,6 +97,7 @@ class ServoEnv(VecEnv):
         self.done = z(n)  # (N,)
         self.time_out = z(n)  # (N,)
         self.reset_mask = z(n, dtype=wp.int32)  # (N,) 1 where reset this step
+        self.all_envs = wp.empty(0, dtype=wp.int32, device=dev)  # an empty mask selects every environment
         self.step_log = z(EPISODE_FIELDS + 1)  # sums over episodes finished this step, then their count
         self.log_acc = z(EPISODE_FIELDS + 1)  # decayed sums over recently finished episodes
         self.log_values = z(len(LOG_KEYS))  # LOG_KEYS values
@@ -104,6 +108,8 @@ class ServoEnv(VecEnv):
         self.obs_full = z(n, 12)  # (N, 12) the full observation (the classical controllers read this)
         self.obs_policy = z(n, self.num_obs)  # (N, D)
         self.obs_critic = z(n, self.num_critic_obs)  # (N, Dc)
+        if keep_final_obs:  # (N, 12), (N, D), (N, Dc): the observation of the state before the reset
+            self.obs_final = [z(n, 12), z(n, self.num_obs), z(n, self.num_critic_obs)]
         self.perception = make_perception(self.servo, cfg.perception, n, dev)
         if cfg.conditions.focal_scale != 1.0:
             self.perception.set_focal_scale(cfg.conditions.focal_scale)
@@ -130,11 +136,19 @@ class ServoEnv(VecEnv):
             torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(dev)))
         self.reset()
         if wp.get_device(dev).is_cuda and cfg.sim.use_cuda_graph and self._graph_capturable():
-            with wp.ScopedCapture(device=dev) as capture:
-                self._simulate()
-            self._graph = capture.graph
-            # capture recorded one step's launches but did not run them on the data: restore the reset state
-            self.reset()
+            self._graph = self._capture(self._simulate)
+
+    def _capture(self, fn):
+        """`fn`'s launches as one CUDA graph (recorded, not run), or None where capture is not possible."""
+        try:
+            with wp.ScopedCapture(device=self.device) as capture:
+                fn()
+            return capture.graph
+        except Exception as exc:  # e.g. a solver or renderer that syncs with the host
+            import warnings  # noqa: PLC0415
+
+            warnings.warn(f"CUDA graph capture failed ({type(exc).__name__}: {exc}); stepping without a graph")
+            return None
 
     # ----------------------------------------------------------------------------------------------
     # rsl-rl VecEnv contract
@@ -211,7 +225,8 @@ class ServoEnv(VecEnv):
         state.body_q.assign(q)
         state.body_qd.assign(qd)
         self.target_anchor_w.assign(np.asarray(target_pos_w, dtype=np.float32).reshape(n, 3))
-        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b,
+                                  self.all_envs, self.body)
         self.perception.compute(state, self.body["cam_xform_w"])
         self._observe()
         return self._publish_obs()
@@ -227,6 +242,11 @@ class ServoEnv(VecEnv):
     # ----------------------------------------------------------------------------------------------
     # the step
     def _simulate(self) -> None:
+        self._physics()
+        self._after_physics()
+
+    def _physics(self) -> None:
+        """Actions -> decimation x (wrench, solver substep); the new state ends in `states[0]`."""
         cfg = self.cfg
         s = self.states
         self.step_log.zero_()
@@ -238,16 +258,22 @@ class ServoEnv(VecEnv):
         if cfg.sim.decimation % 2 == 1:
             wp.copy(s[0].body_q, s[1].body_q)
             wp.copy(s[0].body_qd, s[1].body_qd)
-        state = s[0]
+
+    def _after_physics(self) -> None:
+        """Target motion, body state, cue, rewards and dones, resets, observations."""
+        state = self.states[0]
         sv = self.servo
         wp.launch(
             move_targets, dim=self.num_envs,
             inputs=[self.target_anchor_w, self.episode_length, self.params, self.consts, sv.bodies_per_world, sv.target_body],
             outputs=[state.body_q, state.body_qd], device=self.device,
         )
-        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b,
+                                  self.all_envs, self.body)
         self.perception.compute(state, self.body["cam_xform_w"])
         self._rewards_and_dones()
+        if self.keep_final_obs:
+            self._observe(*self.obs_final)
         self._reset_done()
         self.perception.compute(state, self.body["cam_xform_w"], self.reset_mask)
         self._observe()
@@ -275,15 +301,19 @@ class ServoEnv(VecEnv):
                      self.target_anchor_w, self.reset_mask],
             device=self.device,
         )
-        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b, self.body)
+        launch_compute_body_state(state, sv.bodies_per_world, sv.drone_body, sv.target_body, self.cam_mount_b,
+                                  self.reset_mask, self.body)
 
-    def _observe(self) -> None:
+    def _observe(self, obs_full=None, obs_policy=None, obs_critic=None) -> None:
+        """Observations of the current state into the given buffers (default: the step's outputs)."""
         b = self.body
         wp.launch(
             compute_observations, dim=self.num_envs,
             inputs=[b["lin_vel_b"], b["ang_vel_b"], b["gravity_b"], b["target_pos_b"], self.perception.cue,
                     self.params, self.consts, self.policy_columns],
-            outputs=[self.rng_state, self.obs_full, self.obs_policy, self.obs_critic],
+            outputs=[self.rng_state, self.obs_full if obs_full is None else obs_full,
+                     self.obs_policy if obs_policy is None else obs_policy,
+                     self.obs_critic if obs_critic is None else obs_critic],
             device=self.device,
         )
 

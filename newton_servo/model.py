@@ -13,7 +13,7 @@ import numpy as np
 import warp as wp
 
 from newton_servo.config import DEFAULT_SCENE, EnvConfig
-from newton_servo.scene import SceneError, SceneInfo, ensure_default_scene, read_scene
+from newton_servo.scene import SceneError, SceneInfo, ensure_default_scene, open_stage, read_scene
 from newton_servo.kernels.rasterize import PRIM_BOX, PRIM_PLANE, PRIM_SPHERE
 
 import newton
@@ -85,7 +85,7 @@ def build_servo_model(cfg: EnvConfig, num_worlds: int | None = None, requires_gr
     num_worlds = cfg.num_envs if num_worlds is None else num_worlds
 
     proto = newton.ModelBuilder()
-    result = proto.add_usd(scene_cfg.usd_path)
+    result = proto.add_usd(open_stage(scene_cfg.usd_path))
     bodies = result["path_body_map"]
     drone = _body_index(bodies, scene_cfg.drone_prim, "drone", scene_cfg.usd_path)
     target = _body_index(bodies, scene_cfg.target_prim, "target", scene_cfg.usd_path)

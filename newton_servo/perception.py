@@ -20,7 +20,7 @@ import warp as wp
 
 from newton_servo.config import PerceptionConfig
 from newton_servo.kernels.cues import launch_segment_target_cues, target_hue_deg
-from newton_servo.kernels.rasterize import launch_rasterize_primitives
+from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.model import ServoModel
 
 
@@ -42,6 +42,7 @@ class Perception(ABC):
         self.color = wp.zeros(shape, dtype=wp.uint32, device=device)  # (N, H, W) packed RGBA
         self.depth = wp.zeros(shape, dtype=wp.float32, device=device)  # (N, H, W) forward depth [m]
         self.roi = wp.zeros(num_envs, dtype=wp.vec4i, device=device)  # (N,) x0, y0, x1, y1 inclusive
+        self.moments = wp.zeros(num_envs, dtype=wp.vec4, device=device)  # (N,) mask count, sum x, sum y, sum depth
         self.cue = wp.zeros(num_envs, dtype=wp.vec4, device=device)  # (N,) u, v, d, visible
         self.pixel_count = wp.zeros(num_envs, dtype=wp.int32, device=device)  # (N,)
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
@@ -67,7 +68,7 @@ class Perception(ABC):
         mask = self.no_mask if env_mask is None else env_mask
         self.render(state, cam_xform_w, mask)
         launch_segment_target_cues(
-            self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg,
+            self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg, self.moments,
             self.cue, self.pixel_count,
         )
 
@@ -75,10 +76,17 @@ class Perception(ABC):
 class RasterPerception(Perception):
     """Warp rasteriser of the scene's spheres, boxes and planes; draws only the target's ROI."""
 
+    def __init__(self, servo: ServoModel, cfg: PerceptionConfig, num_envs: int, device: str):
+        super().__init__(servo, cfg, num_envs, device)
+        shape = (num_envs, servo.prims.count)
+        self.prim_cam = wp.zeros(shape, dtype=CamPrim, device=device)  # (N, P) primitives set up per camera
+        self.prim_bounds = wp.zeros(shape, dtype=wp.vec4i, device=device)  # (N, P) pixel bounds
+
     def render(self, state, cam_xform_w, env_mask, full_frame: bool = False) -> None:
         launch_rasterize_primitives(
             cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
-            env_mask, self.cfg.near_clip_m, full_frame, self.roi, self.color, self.depth,
+            env_mask, self.cfg.near_clip_m, full_frame, self.roi, self.prim_cam, self.prim_bounds, self.color,
+            self.depth,
         )
 
 

@@ -205,12 +205,14 @@ def author_scene(spec: SceneSpec, path: str | pathlib.Path) -> pathlib.Path:
 
 def open_stage(path: str | pathlib.Path):
     """Open a USD file, with a clear error for a missing or unreadable one."""
-    _, _, Usd, _, _ = _stage_modules()
+    _, Sdf, Usd, _, _ = _stage_modules()
     path = pathlib.Path(path)
     if not path.is_file():
         raise SceneError(f"scene file not found: {path}")
     try:
-        stage = Usd.Stage.Open(str(path))
+        # an anonymous copy of the file: never a layer cached (and maybe edited) earlier in this process
+        layer = Sdf.Layer.OpenAsAnonymous(str(path))
+        stage = Usd.Stage.Open(layer) if layer is not None else None
     except Exception as exc:  # pxr raises Tf.ErrorException with a long trace
         raise SceneError(f"cannot read {path} as USD: {str(exc).strip().splitlines()[-1]}") from None
     if stage is None:

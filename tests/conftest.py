@@ -7,7 +7,7 @@ import os
 import pytest
 import warp as wp
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
 
 
@@ -37,3 +37,10 @@ def make_env(num_envs: int = 4, device: str = "cpu", **changes):
 
     cfg = replace(EnvConfig(num_envs=num_envs, device=device), **changes)
     return ServoEnv(cfg)
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> str:
+    from newton_servo.config import REPO_ROOT
+
+    return str(REPO_ROOT)

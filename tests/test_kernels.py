@@ -34,7 +34,8 @@ def test_body_state_matches_numpy(device):
     body_qd = wp.array(qd, dtype=wp.spatial_vector, device=device)
     mount = wp.transform(wp.vec3(0.06, 0.0, 0.0), wp.quat(0.5, -0.5, -0.5, 0.5))
     out = [wp.zeros(n, dtype=t, device=device) for t in (wp.vec3,) * 5 + (wp.transform,)]
-    wp.launch(compute_body_state, dim=n, inputs=[body_q, body_qd, bpw, 0, 1, mount], outputs=out, device=device)
+    no_mask = wp.empty(0, dtype=wp.int32, device=device)
+    wp.launch(compute_body_state, dim=n, inputs=[body_q, body_qd, bpw, 0, 1, mount, no_mask], outputs=out, device=device)
     R = quat_to_matrix(q[0::bpw])
     Rt = np.transpose(R, (0, 2, 1))
     v_b = np.einsum("nij,nj->ni", Rt, qd[0::bpw, :3])

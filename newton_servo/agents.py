@@ -1,0 +1,100 @@
+"""What acts in an evaluation: a trained policy from a checkpoint, or a classical servo controller.
+
+An agent maps the environment's observations to a (N, 4) action and is told which environments reset.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import torch
+from tensordict import TensorDict
+
+from newton_servo.config import OBS_DIMS, REPO_ROOT
+from newton_servo.controllers import ClassicalServo, ServoGains
+from newton_servo.runio import RunError, load_checkpoint
+
+CLASSICAL = ("classical2d", "classical3d")
+DEFAULT_GAINS = REPO_ROOT / "configs" / "classical_gains.json"
+
+
+class PolicyAgent:
+    """The deterministic (mean) action of a trained actor."""
+
+    def __init__(self, checkpoint: str | pathlib.Path, device: str):
+        data = load_checkpoint(checkpoint, map_location=device)
+        meta = data["infos"]["newton_servo"]
+        self.meta = meta
+        self.obs = meta["obs"]
+        self.num_obs = int(meta["num_obs"])
+        ppo = meta["train"]["ppo"]
+        from rsl_rl.models import MLPModel  # noqa: PLC0415
+
+        dummy = TensorDict({"policy": torch.zeros(1, self.num_obs, device=device)}, batch_size=[1])
+        self.actor = MLPModel(
+            dummy, {"actor": ["policy"]}, "actor", 4, hidden_dims=list(ppo["actor_hidden_dims"]),
+            activation=ppo["activation"], obs_normalization=ppo["obs_normalization"],
+            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]},
+        ).to(device)
+        try:
+            self.actor.load_state_dict(data["actor_state_dict"])
+        except RuntimeError:
+            raise RunError(f"{checkpoint}: actor weights do not match its recorded architecture") from None
+        self.actor.eval()
+        self.name = pathlib.Path(checkpoint).parent.name
+
+    def check_obs(self, obs_variant: str) -> None:
+        if OBS_DIMS[obs_variant] != self.num_obs:
+            raise RunError(
+                f"the checkpoint's policy takes {self.num_obs}D observations ('{self.obs}'), "
+                f"but --obs {obs_variant} gives {OBS_DIMS[obs_variant]}D"
+            )
+
+    def reset(self, done: torch.Tensor | None = None) -> None:
+        pass
+
+    @torch.inference_mode()
+    def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+
+class ClassicalAgent:
+    """A classical servo controller acting on the full 12D observation."""
+
+    def __init__(self, controller: ClassicalServo):
+        self.controller = controller
+        self.name = controller.name
+
+    def reset(self, done: torch.Tensor | None = None) -> None:
+        self.controller.reset(done)
+
+    def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
+        return self.controller(obs_full)
+
+
+def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
+    """The frozen tuned gains of `kind` from configs/classical_gains.json (defaults if none tuned yet)."""
+    path = pathlib.Path(path) if path is not None else DEFAULT_GAINS
+    if not path.is_file():
+        return ServoGains()
+    try:
+        data = json.loads(path.read_text())
+        if kind not in data:
+            return ServoGains()
+        return ServoGains(**data[kind]["gains"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RunError(f"{path}: no usable gains for {kind} ({exc})") from None
+
+
+def make_classical(kind: str, env, gains: ServoGains | None = None, gain_matrix=None) -> ClassicalAgent:
+    """A classical controller for `env` with `gains` (default: the tuned ones), or per-env `gain_matrix`."""
+    if kind not in CLASSICAL:
+        raise ValueError(f"unknown controller '{kind}' (choose from {', '.join(CLASSICAL)})")
+    gains = load_gains(kind) if gains is None else gains
+    ctrl = ClassicalServo(
+        gains, depth=kind == "classical3d", num_envs=env.num_envs, thrust_to_weight=env.servo.scene.thrust_to_weight,
+        desired_depth_norm=env.cfg.reward.desired_depth_m / env.cfg.perception.depth_range_m,
+        policy_dt_s=env.cfg.sim.policy_dt_s, device=env.device, gain_matrix=gain_matrix,
+    )
+    return ClassicalAgent(ctrl)

@@ -1,0 +1,126 @@
+"""Throughput benchmark: environment steps per second (one env-step = one policy step of one env).
+
+Modes: `physics` (actions and the Newton substeps), `rasterised` and `raytraced` (the whole step
+with that perception path), and `rasterised+policy` (the training setting: the actor's forward pass
+in the loop). On CUDA each measured step is one captured graph launch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+import time
+
+import torch
+import warp as wp
+
+from newton_servo.config import EnvConfig, replace
+
+CPU_COUNTS = (256, 1024, 4096)
+CUDA_COUNTS = (1024, 4096, 16384, 65536, 262144)
+CUDA_RAYTRACE_COUNTS = (1024, 4096, 16384, 65536)
+
+
+def machine_name(device: str) -> str:
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        model = platform.processor() or "cpu"
+    import os  # noqa: PLC0415
+
+    return f"{model} ({os.cpu_count()} cores visible)"
+
+
+def _time(fn, device: str, min_s: float, warmup: int) -> float:
+    """Seconds per call of fn, measured for at least min_s after warmup calls."""
+    for _ in range(warmup):
+        fn()
+    wp.synchronize_device(device)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        if n % 8 == 0:
+            wp.synchronize_device(device)
+            if time.perf_counter() - t0 >= min_s:
+                return (time.perf_counter() - t0) / n
+
+
+def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver: str = "semi_implicit") -> dict:
+    from newton_servo.env import ServoEnv  # noqa: PLC0415
+
+    perception = "raytraced" if mode == "raytraced" else "rasterised"
+    cfg = replace(EnvConfig(num_envs=num_envs, device=device), **{"perception.mode": perception, "sim.solver": solver})
+    t_build = time.perf_counter()
+    env = ServoEnv(cfg)
+    build_s = time.perf_counter() - t_build
+    actions = (torch.rand(num_envs, 4, device=device) * 2 - 1) * 0.3
+    actions[:, 0] += env.hover_action
+    if mode == "physics":
+        graph = env._capture(env._physics) if env._graph is not None else None
+
+        def fn():
+            env.actions_t.copy_(actions)
+            if graph is not None:
+                wp.capture_launch(graph)
+            else:
+                env._physics()
+    elif mode == "rasterised+policy":
+        from rsl_rl.models import MLPModel  # noqa: PLC0415
+
+        obs = env.get_observations()
+        actor = MLPModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=[64, 64], activation="elu",
+                         distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0}).to(device)
+        state = {"obs": obs}
+
+        def fn():
+            with torch.inference_mode():
+                a = actor(state["obs"], stochastic_output=True)
+                state["obs"] = env.step(a)[0]
+    else:
+        def fn():
+            env.step(actions)
+    sec = _time(fn, device, min_s, warmup=5)
+    return {"mode": mode, "num_envs": num_envs, "device": device, "solver": solver, "graph": env._graph is not None,
+            "step_ms": sec * 1e3, "env_steps_per_s": num_envs / sec, "build_s": build_s}
+
+
+def run_bench(device: str, counts=None, modes=("physics", "rasterised", "raytraced", "rasterised+policy"),
+              min_s: float = 2.0, solver: str = "semi_implicit", raytrace_counts=None, progress=print) -> list[dict]:
+    cuda = device.startswith("cuda")
+    counts = counts or (CUDA_COUNTS if cuda else CPU_COUNTS)
+    raytrace_counts = raytrace_counts or (CUDA_RAYTRACE_COUNTS if cuda else tuple(c for c in counts if c <= 256))
+    rows = []
+    for mode in modes:
+        if mode == "rasterised+policy":
+            mode_counts = (4096,)
+        elif mode == "raytraced":
+            mode_counts = raytrace_counts
+        else:
+            mode_counts = counts
+        for n in mode_counts:
+            row = bench_one(mode, n, device, min_s=min_s, solver=solver)
+            rows.append(row)
+            if progress:
+                progress(f"  {mode:>18} {n:>8} envs: {row['env_steps_per_s']:>14,.0f} env-steps/s "
+                         f"({row['step_ms']:.3f} ms/step)")
+    return rows
+
+
+def format_rows(rows: list[dict], machine: str) -> str:
+    lines = [f"machine: {machine}", "", "| mode | envs | env-steps/s | ms/step |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['mode']} | {r['num_envs']:,} | {r['env_steps_per_s']:,.0f} | {r['step_ms']:.3f} |")
+    peak = {}
+    for r in rows:
+        if r["env_steps_per_s"] > peak.get(r["mode"], {}).get("env_steps_per_s", 0):
+            peak[r["mode"]] = r
+    lines += ["", "peak: " + "; ".join(f"{m} {r['env_steps_per_s']:,.0f} at {r['num_envs']:,} envs"
+                                      for m, r in peak.items())]
+    return "\n".join(lines)
+
+
+def asdict_rows(rows):
+    return [dataclasses.asdict(r) if dataclasses.is_dataclass(r) else r for r in rows]

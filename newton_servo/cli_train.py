@@ -1,0 +1,120 @@
+"""`scripts/train.py`: train a policy, then evaluate it on the hard static setting.
+
+With no arguments this is the README's main job: a Visual-curriculum policy on the default scene, on
+the GPU when there is one and otherwise on the CPU, sized to finish on a 2-core CPU in 10 minutes,
+then 5 runs x 200 episodes of evaluation printed as a table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import signal
+
+from newton_servo.cli import (
+    ArgumentParser, existing_file, non_negative_int, parse_overrides, positive_int, run_main,
+)
+from newton_servo.config import ConfigError, apply_overrides
+
+CPU_NUM_ENVS = 1024
+GPU_NUM_ENVS = 4096
+MAIN_JOB_BUDGET = 16_000_000
+"""Env-steps of the default run: what a 2-core CPU trains in about 7 minutes (measured, README)."""
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="train.py", description=__doc__.splitlines()[0])
+    p.add_argument("--curriculum", choices=["direct", "visual", "dynamics", "joint"], default="visual")
+    p.add_argument("--obs", choices=["full", "no_depth", "no_proprio", "state_only"], default="full")
+    p.add_argument("--num-envs", type=positive_int, help=f"default {CPU_NUM_ENVS} on CPU, {GPU_NUM_ENVS} on GPU")
+    p.add_argument("--budget", type=positive_int, default=None,
+                   help=f"training budget in env-steps (default {MAIN_JOB_BUDGET:,}); sets the iterations")
+    p.add_argument("--iterations", type=positive_int, help="PPO iterations (overrides --budget)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
+    p.add_argument("--perception", choices=["rasterised", "raytraced"], default="rasterised")
+    p.add_argument("--scene", type=existing_file, help="USD scene (default scenes/servo.usda)")
+    p.add_argument("--run-dir", help="run directory (default logs/servo__<curriculum>-<obs>__<seed>__<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config field, e.g. env.reward.weight_center=5 or ppo.learning_rate=1e-3")
+    p.add_argument("--config", type=existing_file, help="JSON file of config overrides (nested or dotted keys)")
+    p.add_argument("--save-interval", type=positive_int, help="iterations between checkpoints (default 50)")
+    p.add_argument("--eval-episodes", type=non_negative_int, default=200, help="0 skips the evaluation")
+    p.add_argument("--eval-runs", type=positive_int, default=5)
+    p.add_argument("--print-every", type=positive_int, default=10, help="iterations between progress lines")
+    p.add_argument("--record-every", type=non_negative_int, default=0,
+                   help="record one environment's episode to Rerun every K iterations (0: never)")
+    return p
+
+
+def resolve_config(args):
+    """The TrainConfig the arguments ask for."""
+    from newton_servo.train import TrainConfig, resolve_device  # noqa: PLC0415
+
+    device = resolve_device(args.device)
+    num_envs = args.num_envs or (GPU_NUM_ENVS if device.startswith("cuda") else CPU_NUM_ENVS)
+    overrides = {
+        "env.device": device, "env.num_envs": num_envs, "env.obs": args.obs, "env.perception.mode": args.perception,
+        "curriculum.kind": args.curriculum, "seed": args.seed, "budget_env_steps": args.budget or MAIN_JOB_BUDGET,
+    }
+    if args.scene:
+        overrides["env.scene.usd_path"] = str(pathlib.Path(args.scene).resolve())
+    if args.iterations:
+        overrides["iterations"] = args.iterations
+    if args.save_interval:
+        overrides["save_interval"] = args.save_interval
+    overrides.update(parse_overrides(args.set, args.config))
+    cfg = apply_overrides(TrainConfig(), overrides)
+    from newton_servo.config import validate_env_config  # noqa: PLC0415
+
+    validate_env_config(cfg.env)
+    return cfg
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    from newton_servo.train import default_run_dir, load_run_config, train  # noqa: PLC0415
+
+    if args.resume:
+        if not args.run_dir:
+            raise ConfigError("--resume needs --run-dir (the run to continue)")
+        if args.set or args.config:
+            raise ConfigError("--resume continues a run with its saved config; drop --set and --config")
+        cfg = load_run_config(args.run_dir)
+    else:
+        cfg = resolve_config(args)
+    run_dir = pathlib.Path(args.run_dir) if args.run_dir else default_run_dir(cfg)
+    print(f"[newton-servo] {cfg.curriculum.kind} curriculum, obs {cfg.env.obs}, {cfg.env.num_envs} envs on "
+          f"{cfg.env.device}, {cfg.total_iterations} iterations ({cfg.total_iterations * cfg.steps_per_iteration:,} "
+          f"env-steps) -> {run_dir}", flush=True)
+    stop = {"runner": None}
+
+    def on_signal(signum, frame):  # finish the iteration, save, stop (a second signal kills)
+        signal.signal(signum, signal.SIG_DFL)
+        if stop["runner"] is not None:
+            stop["runner"].stop_requested = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    runner = train(cfg, run_dir, resume=args.resume, print_every=args.print_every, quiet=True,
+                   on_runner=lambda r: stop.__setitem__("runner", r), record_every=args.record_every)
+    print(f"[newton-servo] trained in {runner.train_wall_s:.1f} s; policy exported to {run_dir}/policy.onnx",
+          flush=True)
+    if args.eval_episodes > 0 and not runner.stop_requested:
+        from newton_servo.agents import PolicyAgent  # noqa: PLC0415
+        from newton_servo.evaluate import EvalConfig, evaluate_agent, format_table  # noqa: PLC0415
+        from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
+
+        checkpoint = list_checkpoints(run_dir)[0][1]
+        agent = PolicyAgent(checkpoint, cfg.env.device)
+        ecfg = EvalConfig(episodes=args.eval_episodes, runs=args.eval_runs)
+        print(f"[newton-servo] evaluating {checkpoint.name} on the hard static setting "
+              f"({ecfg.runs} runs x {ecfg.episodes} episodes)", flush=True)
+        result = evaluate_agent(lambda env: agent, dataclasses.replace(cfg.env), ecfg, label=cfg.curriculum.kind)
+        atomic_write_json(run_dir / "eval_hard_static.json", result)
+        print(format_table({f"{cfg.curriculum.kind} PPO ({cfg.env.obs})": result}))
+    return 0
+
+
+def entry() -> int:
+    return run_main(main)

@@ -1,0 +1,140 @@
+"""Run directories and files that survive a crash: atomic writes, checkpoints that are checked on load."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import pathlib
+import re
+import subprocess
+import tempfile
+
+import torch
+
+from newton_servo.config import REPO_ROOT
+
+
+class RunError(RuntimeError):
+    """A run directory or checkpoint problem; the message says what and where."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write `data` to `path` so that a crash leaves either the old file or the new one, never half."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def atomic_torch_save(obj, path) -> None:
+    """`torch.save` through a temporary file and a rename (rsl-rl's own save writes in place)."""
+    import io  # noqa: PLC0415
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_export(path, writer) -> None:
+    """Run `writer(tmp_path)` (an exporter that writes a file) and rename the result onto `path`."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+_CKPT = re.compile(r"^model_(\d+)\.pt$")
+
+
+def list_checkpoints(run_dir) -> list[tuple[int, pathlib.Path]]:
+    """Checkpoints of a run, newest (highest iteration) first."""
+    run_dir = pathlib.Path(run_dir)
+    found = []
+    for p in run_dir.glob("model_*.pt"):
+        m = _CKPT.match(p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    return sorted(found, reverse=True)
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Load a checkpoint, with a one-line error for a file that is not one of ours."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise RunError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # truncated or foreign files raise many kinds of errors
+        raise RunError(f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__})") from None
+    if not isinstance(data, dict) or "actor_state_dict" not in data or "newton_servo" not in (data.get("infos") or {}):
+        raise RunError(f"{path} is not a newton-servo checkpoint")
+    return data
+
+
+def latest_good_checkpoint(run_dir, map_location="cpu") -> tuple[pathlib.Path, dict] | None:
+    """The newest checkpoint that loads; corrupt ones (a kill mid-write of an old version) are skipped."""
+    for _, path in list_checkpoints(run_dir):
+        try:
+            return path, load_checkpoint(path, map_location)
+        except RunError as exc:
+            print(f"[newton-servo] skipping {exc}")
+    return None
+
+
+def git_revision() -> dict:
+    """Commit and dirty state of the repository the code runs from."""
+    def run(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    return {"commit": run("rev-parse", "HEAD") or "unknown", "dirty": bool(run("status", "--porcelain"))}
+
+
+CURVE_KEYS = ("iteration", "env_steps", "progress", "steps_per_s", "Episode_Reward/total", "Metrics/episode_length",
+              "Metrics/success", "Metrics/center_error", "Metrics/depth_error_m", "Metrics/visibility",
+              "Metrics/survival")
+
+
+def write_curves(run_dir, history: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(CURVE_KEYS), extrasaction="ignore")
+    w.writeheader()
+    for row in history:
+        w.writerow({k: row.get(k, "") for k in CURVE_KEYS})
+    atomic_write_text(pathlib.Path(run_dir) / "curves.csv", buf.getvalue())
+
+
+def read_curves(run_dir) -> list[dict]:
+    path = pathlib.Path(run_dir) / "curves.csv"
+    if not path.is_file():
+        return []
+    rows = []
+    for r in csv.DictReader(path.open()):
+        rows.append({k: (float(v) if v not in ("", None) else float("nan")) for k, v in r.items()})
+        rows[-1]["iteration"] = int(rows[-1]["iteration"])
+    return rows

@@ -1,0 +1,8 @@
+"""Create, show and edit newton-servo USD scenes. See --help."""
+
+import sys
+
+from newton_servo.cli_scene import entry
+
+if __name__ == "__main__":
+    sys.exit(entry())

@@ -1,0 +1,163 @@
+"""Classical controllers, metrics, perturbations, target motion and the evaluation entry point (SPEC 4, 6, 7)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import make_env
+from newton_servo.controllers import ClassicalServo, ServoGains
+from newton_servo.evaluate import METRICS, run_metrics
+from newton_servo.kernels.params import EPISODE_FIELDS
+
+GAINS = ServoGains(kp_u=0.1, kd_u=0.01, kd_wz=0.02, kp_v=1.5, kd_v=0.2, kd_vz=0.4, kp_r=0.6, kd_r=0.05, kp_p=0.7,
+                   kd_p=0.04, kp_d=0.3, kd_d=0.5)
+
+
+def controller(depth: bool, n: int = 1) -> ClassicalServo:
+    return ClassicalServo(GAINS, depth=depth, num_envs=n, thrust_to_weight=1.9, desired_depth_norm=0.4, policy_dt_s=0.02)
+
+
+def obs_row(v_b=(0, 0, 0), w_b=(0, 0, 0), g_b=(0, 0, -1), cue=(0, 0, 0)):
+    return torch.tensor([[*v_b, *w_b, *g_b, *cue]], dtype=torch.float32)
+
+
+def test_each_term_against_hand_values():
+    c = controller(depth=True)
+    o1 = obs_row(v_b=(0.1, 0.2, 0.3), w_b=(0.4, 0.5, 0.6), g_b=(0.05, -0.1, -0.99), cue=(0.1, -0.2, 0.5))
+    a = c(o1)[0]
+    hover = 2 / 1.9 - 1
+    # first step: no previous cue, derivatives are zero
+    assert a[3] == pytest.approx(-1 * (0.1 * 0.1) - 0.02 * 0.6, abs=1e-6)  # a_tz = s_u Kp_u u - Kd_wz w_z
+    assert a[0] == pytest.approx(hover + -1 * (1.5 * -0.2) - 0.4 * 0.3, abs=1e-6)  # a_T
+    assert a[1] == pytest.approx(1 * 0.6 * -0.1 - 0.05 * 0.4, abs=1e-6)  # a_tx = s_r Kp_r g_y - Kd_r w_x
+    e_d = 0.5 - 0.4
+    assert a[2] == pytest.approx(-1 * 0.7 * 0.05 - 0.04 * 0.5 + 1 * 0.3 * e_d, abs=1e-6)  # a_ty with a_vis_p
+    o2 = obs_row(v_b=(0.1, 0.2, 0.3), w_b=(0.4, 0.5, 0.6), g_b=(0.05, -0.1, -0.99), cue=(0.12, -0.18, 0.52))
+    a2 = c(o2)[0]
+    du, dv, de = 0.02 / 0.02, 0.02 / 0.02, 0.02 / 0.02  # finite differences over the policy dt
+    assert a2[3] == pytest.approx(-(0.1 * 0.12 + 0.01 * du) - 0.02 * 0.6, abs=1e-5)
+    assert a2[0] == pytest.approx(hover - (1.5 * -0.18 + 0.2 * dv) - 0.4 * 0.3, abs=1e-5)
+    assert a2[2] == pytest.approx(-0.7 * 0.05 - 0.04 * 0.5 + 0.3 * (0.52 - 0.4) + 0.5 * de, abs=1e-5)
+
+
+def test_2d_has_no_depth_term():
+    o = obs_row(cue=(0.0, 0.0, 0.9))
+    assert controller(depth=False)(o)[0, 2] == pytest.approx(0.0, abs=1e-7)
+    assert controller(depth=True)(o)[0, 2] == pytest.approx(0.3 * 0.5, abs=1e-6)
+
+
+def test_visibility_gating_keeps_only_inner_terms():
+    c = controller(depth=True)
+    c(obs_row(cue=(0.3, 0.2, 0.9)))
+    a = c(obs_row(v_b=(0, 0, 0.3), w_b=(0.4, 0.5, 0.6), g_b=(0.05, -0.1, -0.99), cue=(0, 0, 0)))[0]
+    hover = 2 / 1.9 - 1
+    assert a[3] == pytest.approx(-0.02 * 0.6, abs=1e-6)
+    assert a[0] == pytest.approx(hover - 0.4 * 0.3, abs=1e-6)
+    assert a[2] == pytest.approx(-0.7 * 0.05 - 0.04 * 0.5, abs=1e-6)
+    # the derivative memory restarts: the next visible step has zero derivative
+    a = c(obs_row(cue=(0.1, 0.0, 0.4)))[0]
+    assert a[3] == pytest.approx(-0.1 * 0.1, abs=1e-6)
+
+
+def test_commands_are_clipped():
+    c = controller(depth=True)
+    a = c(obs_row(v_b=(0, 0, -100), w_b=(100, 100, -100), cue=(0.5, 0.5, 1.0)))[0]
+    assert a.abs().max() <= 1.0 + 1e-7 and a[0] == 1.0 and a[1] == -1.0
+
+
+def test_metrics_on_a_hand_made_trajectory():
+    rec = np.zeros((2, EPISODE_FIELDS))
+    # episode 0: 500 steps, 400 visible with centre errors summing to 8 and depth errors to 120, 300 successes
+    rec[0, [5, 6, 7, 8, 9, 10, 11]] = [90.0, 500, 400, 8.0, 120.0, 300, 1]
+    # episode 1: died after 100 steps, 50 visible, errors 5 and 30, 10 successes
+    rec[1, [5, 6, 7, 8, 9, 10, 11]] = [10.0, 100, 50, 5.0, 30.0, 10, 0]
+    m = run_metrics(rec)
+    assert m["reward"] == 50.0 and m["episode_length"] == 300.0
+    assert m["center_error"] == pytest.approx(13.0 / 450) and m["depth_error"] == pytest.approx(150.0 / 450)
+    assert m["visibility"] == pytest.approx(450 / 600) and m["success"] == pytest.approx(310 / 600)
+    assert m["survival"] == 0.5
+
+
+def test_perturbation_statistics():
+    n = 4000
+    env = make_env(n, **{"conditions.cue_noise_std": 0.2})
+    env.place(np.tile([0.0, 0.0, 1.5], (n, 1)), np.tile([2.06, 0.0, 1.5], (n, 1)))
+    clean = env.perception.cue.numpy()[:, :3]
+    noise = env.obs_full.numpy()[:, 9:12] - clean
+    assert noise.std() == pytest.approx(0.2, rel=0.03) and abs(noise.mean()) < 0.01
+    env.set_conditions(env.conditions.__class__(cue_dropout_prob=0.2))
+    env._observe()
+    dropped = (env.obs_full.numpy()[:, 9:12] == 0.0).all(axis=1)
+    assert dropped.mean() == pytest.approx(0.2, abs=0.02)
+    env.set_conditions(env.conditions.__class__(action_noise_std=0.2))
+    env = make_env(n, **{"conditions.action_noise_std": 0.2, "task.smoothing_alpha": 0.0})
+    env.step(torch.zeros(n, 4))
+    applied = env.smoothed.numpy()  # alpha = 0: the clipped, noisy action itself
+    assert applied.std() == pytest.approx(0.2, rel=0.03) and abs(applied.mean()) < 0.01
+
+
+@pytest.mark.parametrize("motion", ["lateral", "helix"])
+def test_target_motion_paths(motion):
+    env = make_env(2, **{"conditions.motion": motion, "sim.episode_length_s": 20.0})
+    anchor = env.target_anchor_w.numpy().copy()
+    hover = torch.zeros(2, 4)
+    hover[:, 0] = env.hover_action
+    w = 2 * math.pi * 0.25
+    for k in range(1, 101):
+        env.step(hover)
+        t = k * env.cfg.sim.policy_dt_s
+        q = env.states[0].body_q.numpy()[env.servo.target_body :: env.servo.bodies_per_world, :3]
+        if motion == "lateral":
+            want = anchor + [0.0, 0.60 * math.sin(w * t), 0.0]
+        else:
+            want = anchor + [0.45 * (1 - math.cos(w * t)), 0.60 * math.sin(w * t), 0.35 * math.sin(w * t / 2)]
+        np.testing.assert_allclose(q, want, atol=1e-5)
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "scripts/evaluate.py", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=600)
+
+
+def test_evaluate_cli_json_has_every_key(tmp_path, repo_root):
+    out = tmp_path / "res.json"
+    r = run_cli("--policy", "classical3d", "--episodes", "6", "--runs", "2", "--json", str(out), "--quiet",
+                cwd=repo_root)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert set(data["metrics"]) >= set(METRICS)
+    for key in METRICS:
+        assert set(data["metrics"][key]) >= {"mean", "std"}
+    assert "config" in data and data["config"]["eval"]["episodes"] == 6
+    assert "centre error" in r.stdout  # the table
+
+
+def test_same_seed_same_numbers(tmp_path, repo_root):
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"r{i}.json"
+        r = run_cli("--policy", "classical2d", "--episodes", "5", "--runs", "1", "--seed", "7", "--json", str(out),
+                    "--quiet", "--perturb", "visual", cwd=repo_root)
+        assert r.returncode == 0, r.stderr
+        outs.append(json.loads(out.read_text())["metrics"])
+    assert outs[0] == outs[1]
+
+
+def test_checkpoint_with_wrong_observation_size_is_refused(tmp_path, repo_root):
+    from newton_servo.config import apply_overrides
+    from newton_servo.train import TrainConfig, train
+
+    cfg = apply_overrides(TrainConfig(), {"env.num_envs": 8, "iterations": 1, "ppo.num_steps_per_env": 4,
+                                          "env.obs": "no_depth"})
+    train(cfg, tmp_path / "run", quiet=True)
+    r = run_cli("--policy", str(tmp_path / "run" / "model_1.pt"), "--obs", "full", "--episodes", "2", "--runs", "1",
+                cwd=repo_root)
+    assert r.returncode == 2
+    assert "11D" in r.stderr and "12D" in r.stderr and "Traceback" not in r.stderr

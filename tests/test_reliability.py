@@ -1,0 +1,92 @@
+"""Reliability: non-finite state is contained, crashes lose at most one save interval, runs repeat exactly."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from conftest import make_env
+
+
+def test_nan_in_one_env_is_reset_and_contained():
+    env = make_env(8)
+    ref = make_env(8)
+    actions = torch.rand(8, 4) * 2 - 1
+    for e in (env, ref):
+        for _ in range(3):
+            e.step(actions)
+    q = env.states[0].body_q.numpy()
+    b = 3 * env.servo.bodies_per_world + env.servo.drone_body
+    q[b, 0] = np.nan
+    q[b, 4] = np.inf
+    env.states[0].body_q.assign(q)
+    obs, rew, done, extras = env.step(actions)
+    _, rew_ref, done_ref, _ = ref.step(actions)
+    assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["critic"]).all() and torch.isfinite(rew).all()
+    assert done[3] == 1.0 and extras["time_outs"][3] == 0.0 and rew[3] == 0.0
+    others = [i for i in range(8) if i != 3]
+    torch.testing.assert_close(rew[others], rew_ref[others], rtol=0, atol=0)
+    assert env.ep_last.numpy()[3, 12] == 1.0  # the episode record says why it ended
+    assert float(extras["log"]["Episode_Termination/nonfinite"]) > 0.0
+    assert np.isfinite(env.states[0].body_q.numpy()).all()  # the reset put a finite state back
+    for _ in range(5):
+        obs, rew, done, extras = env.step(actions)
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
+
+
+def test_nonfinite_actions_are_ignored():
+    env = make_env(2)
+    a = torch.tensor([[float("nan"), float("inf"), -float("inf"), 0.0], [0.0, 0.0, 0.0, 0.0]])
+    obs, rew, done, _ = env.step(a)
+    assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
+    assert np.isfinite(env.smoothed.numpy()).all()
+
+
+def test_cpu_evaluation_is_deterministic():
+    from newton_servo.agents import make_classical
+    from newton_servo.config import EnvConfig
+    from newton_servo.evaluate import EvalConfig, evaluate_agent
+
+    cfg = EnvConfig()
+    ecfg = EvalConfig(episodes=20, runs=2, seed=5)
+    a = evaluate_agent(lambda env: make_classical("classical3d", env), cfg, ecfg, progress=False)["metrics"]
+    b = evaluate_agent(lambda env: make_classical("classical3d", env), cfg, ecfg, progress=False)["metrics"]
+    assert a == b
+
+
+def test_sigkill_mid_training_then_resume(tmp_path, repo_root):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "scripts/train.py", "--num-envs", "32", "--iterations", "40", "--save-interval", "5",
+           "--run-dir", str(run), "--eval-episodes", "0", "--print-every", "1", "--set", "ppo.num_steps_per_env=8"]
+    proc = subprocess.Popen(cmd, cwd=repo_root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    saw = 0
+    deadline = time.time() + 300
+    for line in proc.stdout:  # wait until a few checkpoints exist, then kill without warning
+        if line.startswith("it "):
+            saw = int(line.split()[1].split("/")[0])
+        if saw >= 12 or time.time() > deadline:
+            break
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert saw >= 12
+    done_before = max(int(p.stem.split("_")[1]) for p in run.glob("model_*.pt"))
+    assert done_before >= saw - 5  # at most one save interval lost
+    # a torn write of a newer checkpoint is skipped on resume
+    (run / f"model_{done_before + 5}.pt").write_bytes(b"\x80\x02truncated")
+    r = subprocess.run([sys.executable, "scripts/train.py", "--run-dir", str(run), "--resume", "--eval-episodes", "0",
+                        "--print-every", "1"], cwd=repo_root, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"iteration {done_before}" in r.stdout and "skipping" in r.stdout
+    first = [ln for ln in r.stdout.splitlines() if ln.startswith("it ")][0]
+    assert first.split()[1] == f"{done_before + 1}/40"
+    assert (run / "model_40.pt").is_file() and (run / "policy.onnx").is_file()
+    curves = (run / "curves.csv").read_text().splitlines()
+    assert len(curves) == 41  # header + one row per iteration, none twice
+    assert json.loads((run / "config.json").read_text())["train"]["iterations"] == 40
