@@ -1,0 +1,38 @@
+"""`scripts/reproduce.py`: the whole study of SPEC 7, resumable, into --out (default results/)."""
+
+from __future__ import annotations
+
+from newton_servo.cli import ArgumentParser, positive_int, run_main
+
+
+def main(argv: list[str]) -> int:
+    from newton_servo.study import StudyConfig  # noqa: PLC0415
+
+    d = StudyConfig()
+    p = ArgumentParser(prog="reproduce.py", description="Run the paper's study: trainings, evaluations, tables, "
+                                                        "figure and REPORT.md. A finished part is found and skipped.")
+    p.add_argument("--seeds", type=positive_int, default=d.seeds)
+    p.add_argument("--budget", type=positive_int, default=d.budget_env_steps, help="env-steps per training run")
+    p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
+    p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation run")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
+    p.add_argument("--out", default=d.out)
+    args = p.parse_args(argv)
+    from newton_servo.study import run_study  # noqa: PLC0415
+    from newton_servo.train import resolve_device  # noqa: PLC0415
+
+    device = resolve_device(args.device)
+    gpu = device.startswith("cuda")
+    cfg = StudyConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget, device=device,
+                      num_envs=args.num_envs or (4096 if gpu else 1024), episodes=args.episodes,
+                      jobs=args.jobs or (8 if gpu else 1))
+    result = run_study(cfg)
+    print(f"[newton-servo] wrote {len(result['tables'])} tables, training_curves.png and REPORT.md to {cfg.out}")
+    for claim, verdict, evidence in result["claims"]:
+        print(f"  {verdict:>14}: {claim} -- {evidence}")
+    return 0
+
+
+def entry() -> int:
+    return run_main(main)

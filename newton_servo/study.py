@@ -1,0 +1,199 @@
+"""The paper's study (SPEC 7) as a resumable set of jobs, then its tables, figure and report.
+
+Jobs, each with one output whose presence marks it done (so a rerun skips it, and a kill loses at
+most the job in progress; a killed training run resumes from its last checkpoint):
+
+    train   runs/<curriculum>-<obs>-s<seed>/            Direct/Visual/Dynamics/Joint (full obs) and
+                                                       Direct with no_depth/no_proprio/state_only
+    eval    evals/<agent>__<condition>.json            every policy on the hard static setting; Direct
+                                                       and Visual policies and both classical
+                                                       controllers also under motion, noise, focal scale
+
+A learned method's runs are its training seeds (one evaluation run of `episodes` episodes each); a
+classical controller's runs are evaluation seeds (SPEC 4).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+from newton_servo.config import REPO_ROOT, ConditionsConfig
+
+CURRICULA = ("direct", "visual", "dynamics", "joint")
+ABLATIONS = ("full", "no_depth", "no_proprio", "state_only")
+CONDITIONS: dict[str, ConditionsConfig] = {
+    "static": ConditionsConfig(),
+    "lateral": ConditionsConfig(motion="lateral"),
+    "helix": ConditionsConfig(motion="helix"),
+    "action": ConditionsConfig(action_noise_std=0.2),
+    "visual": ConditionsConfig(cue_noise_std=0.2),
+    "dropout": ConditionsConfig(cue_dropout_prob=0.2),
+    "focal0.8": ConditionsConfig(focal_scale=0.8),
+    "focal1.2": ConditionsConfig(focal_scale=1.2),
+}
+SHIFT_METHODS = ("direct", "visual")
+"""Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    out: str = str(REPO_ROOT / "results")
+    seeds: int = 5
+    budget_env_steps: int = 5_000_000
+    num_envs: int = 1024
+    device: str = "cpu"
+    episodes: int = 200
+    jobs: int = 1
+    """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
+
+
+def run_name(curriculum: str, obs: str, seed: int) -> str:
+    return f"{curriculum}-{obs}-s{seed}"
+
+
+def training_jobs(cfg: StudyConfig) -> list[tuple[str, str, int]]:
+    jobs = [(c, "full", s) for c in CURRICULA for s in range(cfg.seeds)]
+    jobs += [("direct", o, s) for o in ABLATIONS[1:] for s in range(cfg.seeds)]
+    return jobs
+
+
+def run_done(run_dir: pathlib.Path) -> bool:
+    return (run_dir / "policy.onnx").is_file() and (run_dir / "curves.csv").is_file()
+
+
+def _log(msg: str) -> None:
+    print(f"[study {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool) -> float:
+    run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)
+    if run_done(run_dir):
+        return 0.0
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--curriculum", curriculum, "--obs", obs,
+           "--seed", str(seed), "--device", cfg.device, "--num-envs", str(cfg.num_envs), "--budget",
+           str(cfg.budget_env_steps), "--run-dir", str(run_dir), "--eval-episodes", "0", "--print-every", "25"]
+    if (run_dir / "config.json").is_file():
+        cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--run-dir", str(run_dir), "--resume",
+               "--eval-episodes", "0", "--print-every", "25"]
+    t0 = time.time()
+    log = run_dir.parent / f"{run_dir.name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    if cfg.jobs == 1:  # one at a time: in this process, with its output in the run's log
+        import contextlib  # noqa: PLC0415
+
+        from newton_servo.cli_train import main as train_main  # noqa: PLC0415
+
+        with open(log, "a") as f, contextlib.redirect_stdout(f):
+            train_main(cmd[2:])
+    else:  # several at once (on one GPU): one process each
+        with open(log, "a") as f:
+            r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        if r.returncode != 0:
+            raise RuntimeError(f"training {run_dir.name} failed (exit {r.returncode}); see {log}")
+    wall = time.time() - t0
+    if not quiet:
+        _log(f"trained {run_dir.name} in {wall:.0f} s")
+    return wall
+
+
+def eval_jobs(cfg: StudyConfig) -> list[tuple[str, str]]:
+    """(agent, condition) pairs; agents are run names or classical controllers."""
+    jobs = [(run_name(c, "full", s), "static") for c in CURRICULA for s in range(cfg.seeds)]
+    jobs += [(run_name("direct", o, s), "static") for o in ABLATIONS[1:] for s in range(cfg.seeds)]
+    for cond in CONDITIONS:
+        if cond != "static":
+            jobs += [(run_name(m, "full", s), cond) for m in SHIFT_METHODS for s in range(cfg.seeds)]
+        jobs += [(k, cond) for k in ("classical2d", "classical3d")]
+    return jobs
+
+
+def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
+    return pathlib.Path(cfg.out) / "evals" / f"{agent}__{cond}.json"
+
+
+def run_evaluations(cfg: StudyConfig, quiet: bool = False) -> float:
+    """Every evaluation not yet on disk; one environment per condition is reused across agents."""
+    from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
+    from newton_servo.config import EnvConfig  # noqa: PLC0415
+    from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
+    from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
+
+    t0 = time.time()
+    todo = [(a, c) for a, c in eval_jobs(cfg) if not eval_path(cfg, a, c).is_file()]
+    envs: dict = {}
+    for i, (agent, cond) in enumerate(todo):
+        classical = agent in CLASSICAL
+        obs = "full" if classical else agent.split("-")[1]
+        ecfg = EvalConfig(episodes=cfg.episodes, runs=cfg.seeds if classical else 1,
+                          seed=0 if classical else 1000, conditions=CONDITIONS[cond])
+        env_cfg = EnvConfig(device=cfg.device, obs=obs)
+        if classical:
+            make = lambda env, k=agent: make_classical(k, env)  # noqa: E731
+        else:
+            ckpt = list_checkpoints(pathlib.Path(cfg.out) / "runs" / agent)[0][1]
+            policy = PolicyAgent(ckpt, cfg.device)
+            make = lambda env, p=policy: p  # noqa: E731
+        if obs not in envs:  # one environment per observation variant, reused across agents and conditions
+            envs[obs] = _eval_env(env_cfg, ecfg)
+        res = evaluate_agent(make, env_cfg, ecfg, label=agent, progress=False, env=envs[obs])
+        res["condition"] = cond
+        atomic_write_json(eval_path(cfg, agent, cond), res)
+        if not quiet:
+            m = res["metrics"]
+            _log(f"eval {i + 1}/{len(todo)} {agent} [{cond}]: reward {m['reward']['mean']:.2f}, "
+                 f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
+    return time.time() - t0
+
+
+def _eval_env(env_cfg, ecfg):
+    """A ServoEnv of the evaluation's batch size (evaluate_agent sets its task and conditions)."""
+    from newton_servo.config import TaskParams  # noqa: PLC0415
+    from newton_servo.env import ServoEnv  # noqa: PLC0415
+
+    batch = min(ecfg.episodes, ecfg.max_envs)
+    return ServoEnv(dataclasses.replace(env_cfg, num_envs=batch, task=TaskParams(), conditions=ecfg.conditions))
+
+
+def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
+    """Train what is missing, evaluate what is missing, then write the tables, figure and report."""
+    from newton_servo.study_report import write_outputs  # noqa: PLC0415
+
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    timing_path = out / "timing.json"
+    timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
+    _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
+         f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
+    t0 = time.time()
+    if jobs:
+        if cfg.jobs == 1:
+            walls = [train_one(cfg, *j, quiet) for j in jobs]
+        else:
+            with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
+                walls = list(pool.map(lambda j: train_one(cfg, *j, quiet), jobs))
+        timing.setdefault("train_parts", []).append(
+            {"runs": len(jobs), "wall_s": time.time() - t0, "per_run_s": walls, "device": cfg.device,
+             "date": time.strftime("%Y-%m-%d %H:%M")})
+    _write_timing(timing_path, timing)
+    t1 = time.time()
+    ev = run_evaluations(cfg, quiet)
+    if ev > 1.0:
+        timing.setdefault("eval_parts", []).append({"wall_s": time.time() - t1, "device": cfg.device,
+                                                    "date": time.strftime("%Y-%m-%d %H:%M")})
+    _write_timing(timing_path, timing)
+    return write_outputs(cfg, timing)
+
+
+def _write_timing(path, timing) -> None:
+    from newton_servo.runio import atomic_write_json  # noqa: PLC0415
+
+    atomic_write_json(path, timing)

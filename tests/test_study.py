@@ -1,0 +1,33 @@
+"""The whole study pipeline end to end at tiny sizes, and its resumability."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
+    out = tmp_path / "results"
+    cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "2", "--budget", "768", "--num-envs", "32",
+           "--episodes", "4", "--device", "cpu", "--out", str(out)]
+    r = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    for t in ("table1_curricula", "table2_ablation", "table3_motion", "table4_robustness", "table5_intrinsics"):
+        assert (out / f"{t}.md").read_text().startswith("|"), t
+        assert (out / f"{t}.csv").read_text().count("\n") >= 5, t
+    assert (out / "training_curves.png").read_bytes()[:4] == b"\x89PNG"
+    report = (out / "REPORT.md").read_text()
+    assert "Welch" in report and "Classical 3D" in report and "## The paper's claims" in report
+    assert report.count("| holds") + report.count("| does not hold") >= 8
+    runs = sorted(p.name for p in (out / "runs").iterdir() if p.is_dir())
+    assert len(runs) == 2 * 4 + 2 * 3  # four curricula + three ablations, two seeds each
+    evals = list((out / "evals").glob("*.json"))
+    assert len(evals) == 14 + 2 * 7 * 2 + 2 * 8  # static for all, 7 more conditions for direct/visual, classical
+    stamp = {p: p.stat().st_mtime_ns for p in evals}
+    again = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "14 of 14 training runs already done; 0 to go" in again.stdout
+    assert {p: p.stat().st_mtime_ns for p in evals} == stamp  # nothing re-evaluated
+    timing = json.loads((out / "timing.json").read_text())
+    assert len(timing["train_parts"]) == 1
