@@ -18,12 +18,13 @@ def process_actions(
     params: wp.array[RuntimeParams],
     consts: TaskConsts,
     rng_state: wp.array[wp.uint32],
-    # in/out
-    smoothed: wp.array2d[wp.float32],
+    smoothed_in: wp.array2d[wp.float32],
     # outputs
+    smoothed_out: wp.array2d[wp.float32],
     wrench_b: wp.array[wp.spatial_vector],
 ):
-    """One thread per environment; `wrench_b` = (force_b, torque_b)."""
+    """One thread per environment; `wrench_b` = (force_b, torque_b). The environment passes one array as
+    both `smoothed_in` and `smoothed_out`; a differentiable rollout passes one per step."""
     env = wp.tid()
     p = params[0]
     rng = rng_state[env]
@@ -35,8 +36,8 @@ def process_actions(
         if not wp.isfinite(x):
             x = 0.0
         x = wp.clamp(x, -p.action_limit, p.action_limit)
-        s = p.smoothing_alpha * smoothed[env, k] + (1.0 - p.smoothing_alpha) * x
-        smoothed[env, k] = s
+        s = p.smoothing_alpha * smoothed_in[env, k] + (1.0 - p.smoothing_alpha) * x
+        smoothed_out[env, k] = s
         a[k] = s
     rng_state[env] = rng
     thrust = consts.max_thrust_n * 0.5 * (a[0] + 1.0)
@@ -61,13 +62,13 @@ def apply_body_wrench(
     body_f[b] = wp.spatial_vector(wp.quat_rotate(q, wp.spatial_top(w)), wp.quat_rotate(q, wp.spatial_bottom(w)))
 
 
-def launch_process_actions(actions, params, consts, rng_state, smoothed, wrench_b):
+def launch_process_actions(actions, params, consts, rng_state, smoothed_in, smoothed_out, wrench_b):
     """Launcher of `process_actions`."""
     wp.launch(
         process_actions,
         dim=actions.shape[0],
-        inputs=[actions, params, consts, rng_state],
-        outputs=[smoothed, wrench_b],
+        inputs=[actions, params, consts, rng_state, smoothed_in],
+        outputs=[smoothed_out, wrench_b],
         device=actions.device,
     )
 

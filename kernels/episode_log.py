@@ -16,7 +16,7 @@ from newton_servo.kernels.params import (
     EP_CENTER_ERR_SUM,
     EP_DEPTH_ERR_SUM,
     EP_LENGTH,
-    EP_NONFINITE,
+    EP_DIVERGED,
     EP_REWARD,
     EP_SUCCESS_STEPS,
     EP_TIME_OUT,
@@ -34,7 +34,7 @@ LOG_KEYS: tuple[str, ...] = tuple(f"Episode_Reward/{t}" for t in REWARD_TERMS) +
     "Metrics/survival",
     "Episode_Termination/died",
     "Episode_Termination/time_out",
-    "Episode_Termination/nonfinite",
+    "Episode_Termination/diverged",
 )
 LOG_DECAY = 0.96
 """Weight of the older episodes per step: a time constant of 25 policy steps."""
@@ -65,7 +65,7 @@ def summarise_episodes(step_log: wp.array[wp.float32], decay: float, log_acc: wp
     values[11] = ratio(log_acc[EP_TIME_OUT], n)
     values[12] = ratio(n - log_acc[EP_TIME_OUT], n)
     values[13] = ratio(log_acc[EP_TIME_OUT], n)
-    values[14] = ratio(log_acc[EP_NONFINITE], n)
+    values[14] = ratio(log_acc[EP_DIVERGED], n)
 
 
 def launch_summarise_episodes(step_log, log_acc, values) -> None:

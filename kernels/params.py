@@ -46,6 +46,8 @@ class TaskConsts:
     min_height_m: float
     max_height_m: float
     min_up_z: float
+    max_ang_vel_rad_s: float
+    max_lin_vel_mps: float
     desired_depth_m: float
     depth_range_m: float
     center_scale: float
@@ -74,7 +76,7 @@ EP_CENTER_ERR_SUM = wp.constant(8)
 EP_DEPTH_ERR_SUM = wp.constant(9)
 EP_SUCCESS_STEPS = wp.constant(10)
 EP_TIME_OUT = wp.constant(11)
-EP_NONFINITE = wp.constant(12)
+EP_DIVERGED = wp.constant(12)
 EPISODE_FIELDS = 13
 EPISODE_FIELD_NAMES = (
     "center",
@@ -89,5 +91,5 @@ EPISODE_FIELD_NAMES = (
     "depth_error_sum",
     "success_steps",
     "time_out",
-    "nonfinite",
+    "diverged",
 )

@@ -9,7 +9,7 @@ from newton_servo.kernels.params import (
     EP_CENTER_ERR_SUM,
     EP_DEPTH_ERR_SUM,
     EP_LENGTH,
-    EP_NONFINITE,
+    EP_DIVERGED,
     EP_REWARD,
     EP_SUCCESS_STEPS,
     EP_TIME_OUT,
@@ -97,13 +97,20 @@ def compute_rewards(
     ep_first: wp.array2d[wp.float32],
     step_log: wp.array[wp.float32],
 ):
-    """Reward terms x weight x dt, died vs time-out, per-episode sums; finished episodes go to the logs."""
+    """Reward terms x weight x dt, died vs time-out, per-episode sums; finished episodes go to the logs.
+
+    A diverged state (non-finite, or beyond the divergence bounds) scores zero and ends the episode."""
     env = wp.tid()
     b = env * bodies_per_world + drone_body
     qd = body_qd[b]
     finite = is_finite_transform(body_q[b])
     for k in range(6):
         if not wp.isfinite(qd[k]):
+            finite = False
+    if finite:  # a finite but blown-up state (explicit integration at huge rates) is a divergence too
+        if wp.length(wp.spatial_bottom(qd)) > consts.max_ang_vel_rad_s:
+            finite = False
+        if wp.length(wp.spatial_top(qd)) > consts.max_lin_vel_mps:
             finite = False
     length = episode_length[env] + 1
     c = cue[env]
@@ -173,7 +180,7 @@ def compute_rewards(
             time_out[env] = 1.0
             ep_acc[env, EP_TIME_OUT] = 1.0
         if not finite:
-            ep_acc[env, EP_NONFINITE] = 1.0
+            ep_acc[env, EP_DIVERGED] = 1.0
         first = episodes_done[env] == 0
         for f in range(EPISODE_FIELDS):
             x = ep_acc[env, f]

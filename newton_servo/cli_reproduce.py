@@ -17,6 +17,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation run")
     p.add_argument("--device", default="auto")
     p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
+    p.add_argument("--gpus", type=positive_int, default=1, help="spread the training runs over this many GPUs")
     p.add_argument("--out", default=d.out)
     args = p.parse_args(argv)
     from newton_servo.study import run_study  # noqa: PLC0415
@@ -26,7 +27,7 @@ def main(argv: list[str]) -> int:
     gpu = device.startswith("cuda")
     cfg = StudyConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget, device=device,
                       num_envs=args.num_envs or (4096 if gpu else 1024), episodes=args.episodes,
-                      jobs=args.jobs or (8 if gpu else 1))
+                      jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus)
     result = run_study(cfg)
     print(f"[newton-servo] wrote {len(result['tables'])} tables, training_curves.png and REPORT.md to {cfg.out}")
     for claim, verdict, evidence in result["claims"]:

@@ -52,7 +52,12 @@ def resolve_config(args):
     """The TrainConfig the arguments ask for."""
     from newton_servo.train import TrainConfig, resolve_device  # noqa: PLC0415
 
+    from newton_servo.runner import dist_info  # noqa: PLC0415
+
     device = resolve_device(args.device)
+    world, _, local_rank = dist_info()
+    if world > 1 and device.startswith("cuda"):
+        device = f"cuda:{local_rank}"  # under torchrun, one GPU per rank
     num_envs = args.num_envs or (GPU_NUM_ENVS if device.startswith("cuda") else CPU_NUM_ENVS)
     overrides = {
         "env.device": device, "env.num_envs": num_envs, "env.obs": args.obs, "env.perception.mode": args.perception,
@@ -98,6 +103,17 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     runner = train(cfg, run_dir, resume=args.resume, print_every=args.print_every, quiet=True,
                    on_runner=lambda r: stop.__setitem__("runner", r), record_every=args.record_every)
+    if runner.is_distributed:
+        import hashlib  # noqa: PLC0415
+
+        import torch  # noqa: PLC0415
+
+        flat = torch.cat([p.detach().flatten().cpu() for p in runner.alg.get_policy().parameters()])
+        print(f"[newton-servo] rank {runner.gpu_global_rank}/{runner.gpu_world_size}: env seed "
+              f"{runner.env.cfg.seed}, actor parameters sha256 {hashlib.sha256(flat.numpy().tobytes()).hexdigest()[:16]}",
+              flush=True)
+        if runner.gpu_global_rank != 0:
+            return 0
     print(f"[newton-servo] trained in {runner.train_wall_s:.1f} s; policy exported to {run_dir}/policy.onnx",
           flush=True)
     if args.eval_episodes > 0 and not runner.stop_requested:

@@ -22,7 +22,11 @@ def main(argv: list[str]) -> int:
     p = ArgumentParser(prog="tune_gains.py", description="Tune Classical Servo 2D / 3D gains (nominal static targets).")
     p.add_argument("--controller", choices=["classical2d", "classical3d", "both"], default="both")
     p.add_argument("--method", choices=["cem", "gradient"], default="cem")
-    p.add_argument("--generations", type=positive_int, default=10, help="CEM generations or Adam steps/10")
+    p.add_argument("--generations", type=positive_int, default=10, help="CEM generations")
+    p.add_argument("--steps", type=positive_int, default=100, help="Adam steps (gradient method)")
+    p.add_argument("--horizon", type=positive_int, default=150, help="policy steps per gradient window")
+    p.add_argument("--start", choices=["hand", "naive"], default="hand",
+                   help="start from the hand-set gains or the naive start (every gain 0.1)")
     p.add_argument("--population", type=positive_int, default=24)
     p.add_argument("--episodes", type=positive_int, default=48, help="episodes per candidate and generation")
     p.add_argument("--seed", type=int, default=0)
@@ -44,22 +48,25 @@ def main(argv: list[str]) -> int:
     out = pathlib.Path(args.out)
     data = json.loads(out.read_text()) if out.is_file() else {}
     kinds = ["classical2d", "classical3d"] if args.controller == "both" else [args.controller]
+    from newton_servo.diff_tuning import naive_gains  # noqa: PLC0415
+
+    start = naive_gains() if args.start == "naive" else ServoGains()
     for kind in kinds:
-        print(f"[newton-servo] tuning {kind} by {args.method} on {device}", flush=True)
+        print(f"[newton-servo] tuning {kind} by {args.method} from the {args.start} start on {device}", flush=True)
         if args.method == "cem":
             from newton_servo.tuning import CEMConfig, cem_tune  # noqa: PLC0415
 
             cfg = CEMConfig(population=args.population, elites=max(2, args.population // 4),
                             generations=args.generations, episodes_per_candidate=args.episodes, seed=args.seed)
-            res = cem_tune(kind, env_cfg, cfg, start=ServoGains(), progress=lambda s: print(s, flush=True))
-            how = (f"cross-entropy method over log-gains from the hand-set defaults: population {cfg.population}, "
+            res = cem_tune(kind, env_cfg, cfg, start=start, progress=lambda s: print(s, flush=True))
+            how = (f"cross-entropy method over log-gains from the {args.start} start: population {cfg.population}, "
                    f"{cfg.elites} elites, {cfg.generations} generations, {cfg.episodes_per_candidate} episodes per "
                    f"candidate (common random numbers), objective = mean episode reward, hard static, seed {cfg.seed}")
         else:
             from newton_servo.diff_tuning import GradConfig, gradient_tune  # noqa: PLC0415
 
-            cfg = GradConfig(steps=args.generations * 10, seed=args.seed)
-            res = gradient_tune(kind, env_cfg, cfg, progress=lambda s: print(s, flush=True))
+            cfg = GradConfig(steps=args.steps, horizon=args.horizon, seed=args.seed)
+            res = gradient_tune(kind, env_cfg, cfg, start=start, progress=lambda s: print(s, flush=True))
             how = res["how"]
         gains = res["gains"]
         t0 = time.time()

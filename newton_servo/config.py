@@ -101,6 +101,12 @@ class TerminationConfig:
     max_height_m: float = 3.5
     min_up_z: float = 0.0
     """Flipped when the body z-axis' world z component falls below this."""
+    max_ang_vel_rad_s: float = 100.0
+    """Divergence bound: a body rate above this (far beyond any flight, ~5700 deg/s) means the explicit
+    integration has blown up (its gyroscopic term is unstable at large rates); the episode ends as
+    diverged, like a non-finite state, with a zero reward for that step."""
+    max_lin_vel_mps: float = 50.0
+    """Divergence bound on the linear speed."""
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,12 @@ from rsl_rl.env import VecEnv
 from newton_servo.config import REWARD_TERMS, ConditionsConfig, EnvConfig, TaskParams, validate_env_config
 from newton_servo.kernels.body_state import launch_compute_body_state
 from newton_servo.kernels.dynamics import launch_apply_body_wrench, launch_process_actions
-from newton_servo.kernels.params import EPISODE_FIELDS, MOTION_CODES, RuntimeParams, TaskConsts
+from newton_servo.kernels.params import EPISODE_FIELDS, RuntimeParams
 from newton_servo.kernels.task import compute_observations, compute_rewards, move_targets, reset_envs
 from newton_servo.kernels.episode_log import LOG_KEYS, launch_summarise_episodes
 from newton_servo.model import ServoModel, build_servo_model
 from newton_servo.perception import make_perception
+from newton_servo.task_params import make_runtime_params, make_task_consts
 
 POLICY_COLUMNS = {
     "full": list(range(12)),
@@ -66,7 +67,7 @@ class ServoEnv(VecEnv):
             self.solver = newton.solvers.SolverSemiImplicit(self.model, angular_damping=0.0)
         self.states = [self.model.state(), self.model.state()]
         self.control = self.model.control()
-        self.consts = self._make_consts()
+        self.consts = make_task_consts(cfg, self.servo)
         self.params = wp.zeros(1, dtype=RuntimeParams, device=dev)
         self.task_params = cfg.task
         self.conditions = cfg.conditions
@@ -250,7 +251,8 @@ class ServoEnv(VecEnv):
         cfg = self.cfg
         s = self.states
         self.step_log.zero_()
-        launch_process_actions(self.actions, self.params, self.consts, self.rng_state, self.smoothed, self.wrench_b)
+        launch_process_actions(self.actions, self.params, self.consts, self.rng_state, self.smoothed, self.smoothed,
+                               self.wrench_b)
         for k in range(cfg.sim.decimation):
             src, dst = s[k % 2], s[(k + 1) % 2]
             launch_apply_body_wrench(src, self.wrench_b, self.servo.bodies_per_world, self.servo.drone_body)
@@ -332,52 +334,7 @@ class ServoEnv(VecEnv):
         return wp.is_mempool_enabled(wp.get_device(self.device))
 
     def _write_params(self) -> None:
-        t, c = self.task_params, self.conditions
-        p = RuntimeParams()
-        p.target_max_depth_m = t.target_max_depth_m
-        p.target_max_lateral_m = t.target_max_lateral_m
-        p.target_max_vertical_m = t.target_max_vertical_m
-        p.action_limit = t.action_limit
-        p.moment_scale_nm = t.moment_scale_nm
-        p.smoothing_alpha = t.smoothing_alpha
-        p.motion = MOTION_CODES[c.motion]
-        p.motion_omega_rad_s = 2.0 * np.pi * c.motion_freq_hz
-        p.lateral_amplitude_m = c.lateral_amplitude_m
-        p.helix_depth_amplitude_m = c.helix_depth_amplitude_m
-        p.helix_vertical_amplitude_m = c.helix_vertical_amplitude_m
-        p.action_noise_std = c.action_noise_std
-        p.cue_noise_std = c.cue_noise_std
-        p.cue_dropout_prob = c.cue_dropout_prob
-        self.params.assign([p])
-
-    def _make_consts(self) -> TaskConsts:
-        cfg, sv = self.cfg, self.servo
-        c = TaskConsts()
-        c.policy_dt_s = cfg.sim.policy_dt_s
-        c.max_episode_steps = cfg.sim.max_episode_steps
-        c.max_thrust_n = sv.scene.thrust_to_weight * sv.mass_kg * sv.gravity_mps2
-        r, term, rw = cfg.reset, cfg.termination, cfg.reward
-        c.spawn_height_m = r.spawn_height_m
-        c.yaw_range_rad = r.yaw_range_rad
-        c.lin_vel_range_mps = r.lin_vel_range_mps
-        c.target_min_depth_m = r.target_min_depth_m
-        c.min_height_m = term.min_height_m
-        c.max_height_m = term.max_height_m
-        c.min_up_z = term.min_up_z
-        c.desired_depth_m = rw.desired_depth_m
-        c.depth_range_m = cfg.perception.depth_range_m
-        c.center_scale = rw.center_scale
-        c.depth_scale_m = rw.depth_scale_m
-        c.safe_height_min_m = rw.safe_height_min_m
-        c.safe_height_max_m = rw.safe_height_max_m
-        c.weight_center = rw.weight_center
-        c.weight_depth = rw.weight_depth
-        c.weight_visible = rw.weight_visible
-        c.weight_ang_vel = rw.weight_ang_vel
-        c.weight_height = rw.weight_height
-        c.success_center_error = rw.success_center_error
-        c.success_depth_error_m = rw.success_depth_error_m
-        return c
+        self.params.assign([make_runtime_params(self.task_params, self.conditions)])
 
     @property
     def hover_action(self) -> float:

@@ -20,8 +20,17 @@ from newton_servo.curriculum import CurriculumConfig, progress, task_params
 from newton_servo.runio import atomic_torch_save, write_curves
 
 
+def dist_info() -> tuple[int, int, int]:
+    """(world size, global rank, local rank) from torchrun's environment variables."""
+    return int(os.getenv("WORLD_SIZE", "1")), int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0"))
+
+
 class ServoRunner(OnPolicyRunner):
-    """On-policy PPO runner over a `ServoEnv`."""
+    """On-policy PPO runner over a `ServoEnv`.
+
+    Under `torchrun` every rank runs its own environments (on `cuda:<LOCAL_RANK>`, or on the CPU with the
+    gloo backend) and rsl-rl averages the gradients; only rank 0 writes logs and checkpoints.
+    """
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, curriculum: CurriculumConfig,
                  total_iterations: int, meta: dict, print_every: int = 1):
@@ -35,8 +44,28 @@ class ServoRunner(OnPolicyRunner):
         self.iteration_hooks: list = []  # hook(runner, iteration) after every iteration
         self.train_wall_s = 0.0
 
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU set-up, with gloo for CPU ranks (rsl-rl itself only knows NCCL on CUDA)."""
+        self.gpu_world_size, self.gpu_global_rank, self.gpu_local_rank = dist_info()
+        self.is_distributed = self.gpu_world_size > 1
+        if not self.is_distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {"global_rank": self.gpu_global_rank, "local_rank": self.gpu_local_rank,
+                                 "world_size": self.gpu_world_size}
+        cuda = str(self.device).startswith("cuda")
+        if cuda and self.device != f"cuda:{self.gpu_local_rank}":
+            raise ValueError(f"device '{self.device}' does not match local rank {self.gpu_local_rank}")
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="nccl" if cuda else "gloo", rank=self.gpu_global_rank,
+                                                 world_size=self.gpu_world_size)
+        if cuda:
+            torch.cuda.set_device(self.gpu_local_rank)
+
     def save(self, path: str, infos: dict | None = None) -> None:
-        """Atomic save (write, then rename), with the curriculum progress and the run's config."""
+        """Atomic save (write, then rename), with the curriculum progress and the run's config; rank 0 only."""
+        if self.gpu_global_rank != 0:
+            return
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {"newton_servo": {**self.meta, "curriculum_progress": self.progress(self.current_learning_iteration)},
@@ -50,13 +79,15 @@ class ServoRunner(OnPolicyRunner):
     def learn(self, num_learning_iterations: int | None = None, init_at_random_ep_len: bool = False) -> None:
         """Train from `current_learning_iteration` (completed iterations) up to `total_iterations`."""
         env, alg, cfg = self.env, self.alg, self.cfg
-        log_dir = self.logger.log_dir
+        log_dir = self.logger.log_dir if self.gpu_global_rank == 0 else None
         self.logger.init_logging_writer()
         writer = self.logger.writer
         start = self.current_learning_iteration
         total = self.total_iterations if num_learning_iterations is None else start + num_learning_iterations
         obs = env.get_observations().to(self.device)
         alg.train_mode()
+        if self.is_distributed:
+            alg.broadcast_parameters()  # every rank starts from rank 0's weights
         steps_per_it = cfg["num_steps_per_env"] * env.num_envs * self.gpu_world_size
         t_start = time.time()
         for it in range(start, total):
@@ -112,7 +143,7 @@ class ServoRunner(OnPolicyRunner):
                              "action_limit", "moment_scale_nm", "smoothing_alpha"):
                     writer.add_scalar(f"Curriculum/{name}", getattr(params, name), it)
             done = it + 1 - start
-            if done % self.print_every == 0 or it + 1 == total:
+            if self.gpu_global_rank == 0 and (done % self.print_every == 0 or it + 1 == total):
                 self._print(row, total, (time.time() - t_start) / done * (total - it - 1))
             for hook in self.iteration_hooks:
                 hook(self, it + 1)

@@ -52,6 +52,8 @@ class StudyConfig:
     episodes: int = 200
     jobs: int = 1
     """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
+    gpus: int = 1
+    """GPUs of this host to spread the training runs over (run i on cuda:i mod gpus)."""
 
 
 def run_name(curriculum: str, obs: str, seed: int) -> str:
@@ -72,12 +74,19 @@ def _log(msg: str) -> None:
     print(f"[study {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool) -> float:
+def job_device(cfg: StudyConfig, index: int) -> str:
+    """The device of the index-th training run: spread over `gpus` CUDA devices, else the study's device."""
+    if cfg.device.startswith("cuda") and cfg.gpus > 1:
+        return f"cuda:{index % cfg.gpus}"
+    return cfg.device
+
+
+def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool, device: str | None = None) -> float:
     run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)
     if run_done(run_dir):
         return 0.0
     cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--curriculum", curriculum, "--obs", obs,
-           "--seed", str(seed), "--device", cfg.device, "--num-envs", str(cfg.num_envs), "--budget",
+           "--seed", str(seed), "--device", device or cfg.device, "--num-envs", str(cfg.num_envs), "--budget",
            str(cfg.budget_env_steps), "--run-dir", str(run_dir), "--eval-episodes", "0", "--print-every", "25"]
     if (run_dir / "config.json").is_file():
         cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--run-dir", str(run_dir), "--resume",
@@ -179,7 +188,8 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
             walls = [train_one(cfg, *j, quiet) for j in jobs]
         else:
             with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-                walls = list(pool.map(lambda j: train_one(cfg, *j, quiet), jobs))
+                walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0])),
+                                      enumerate(jobs)))
         timing.setdefault("train_parts", []).append(
             {"runs": len(jobs), "wall_s": time.time() - t0, "per_run_s": walls, "device": cfg.device,
              "date": time.strftime("%Y-%m-%d %H:%M")})

@@ -144,18 +144,21 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1,
     its `history` holds one row per iteration and `train_wall_s` the training time.
     """
     from newton_servo.env import ServoEnv  # noqa: PLC0415
-    from newton_servo.runner import ServoRunner  # noqa: PLC0415
+    from newton_servo.runner import ServoRunner, dist_info  # noqa: PLC0415
 
     run_dir = pathlib.Path(run_dir)
+    world, rank, _ = dist_info()
     if resume:
         saved = load_run_config(run_dir)
         if to_dict(saved) != to_dict(cfg):
             cfg = saved  # the saved config wins: a resumed run continues the same experiment
-    elif (run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt")):
+    elif rank == 0 and ((run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt"))):
         raise RunError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir")
-    seed_everything(cfg.seed)
-    env = ServoEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
-    meta = {"train": to_dict(cfg), "obs": cfg.env.obs, "num_obs": env.num_obs, "num_critic_obs": env.num_critic_obs}
+    seed = rank_seed(cfg.seed, rank)
+    seed_everything(seed)
+    env = ServoEnv(dataclasses.replace(cfg.env, seed=seed))
+    meta = {"train": to_dict(cfg), "obs": cfg.env.obs, "num_obs": env.num_obs, "num_critic_obs": env.num_critic_obs,
+            "world_size": world, "rank_seeds": [rank_seed(cfg.seed, r) for r in range(world)]}
     rsl_cfg = cfg.ppo.to_rsl_rl(cfg.save_interval)
     rsl_cfg["run_name"] = run_dir.name
     stdout = sys.stdout
@@ -183,16 +186,22 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1,
                   f"curriculum p = {runner.progress(runner.current_learning_iteration):.2f})")
         else:
             print(f"[newton-servo] no loadable checkpoint in {run_dir}; starting it from iteration 0")
-    else:
+    elif rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(),
+        atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(), "world_size": world,
                                                     "command": sys.argv, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     t0 = time.time()
     if runner.current_learning_iteration < cfg.total_iterations:
         runner.learn()
     runner.train_wall_s = time.time() - t0
-    export_policy(runner, run_dir)
+    if rank == 0:
+        export_policy(runner, run_dir)
     return runner
+
+
+def rank_seed(seed: int, rank: int) -> int:
+    """Each torchrun rank draws its own episodes: seed + 1000 rank."""
+    return seed + 1000 * rank
 
 
 def export_policy(runner, run_dir) -> None:

@@ -34,11 +34,22 @@ def test_nan_in_one_env_is_reset_and_contained():
     others = [i for i in range(8) if i != 3]
     torch.testing.assert_close(rew[others], rew_ref[others], rtol=0, atol=0)
     assert env.ep_last.numpy()[3, 12] == 1.0  # the episode record says why it ended
-    assert float(extras["log"]["Episode_Termination/nonfinite"]) > 0.0
+    assert float(extras["log"]["Episode_Termination/diverged"]) > 0.0
     assert np.isfinite(env.states[0].body_q.numpy()).all()  # the reset put a finite state back
     for _ in range(5):
         obs, rew, done, extras = env.step(actions)
         assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
+
+
+def test_blown_up_state_counts_as_diverged():
+    env = make_env(3)
+    qd = env.states[0].body_qd.numpy()
+    qd[1 * env.servo.bodies_per_world + env.servo.drone_body, 3:] = [3.0e3, -2.0e3, 0.0]  # rad/s: far past any flight
+    env.states[0].body_qd.assign(qd)
+    _, rew, done, extras = env.step(torch.zeros(3, 4))
+    assert done[1] == 1.0 and rew[1] == 0.0 and extras["time_outs"][1] == 0.0
+    assert env.ep_last.numpy()[1, 12] == 1.0
+    assert done[0] == 0.0 and done[2] == 0.0
 
 
 def test_nonfinite_actions_are_ignored():

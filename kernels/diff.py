@@ -1,0 +1,139 @@
+"""Differentiable pieces of a servo rollout, for `wp.Tape` (issue: gradients through the simulation).
+
+The rasterised mask is piecewise constant in the state, so its cue has no useful gradient. Here the
+cue is analytic: a sphere of radius r at c (pinhole frame: x right, y down, z forward) projects to
+the ellipse whose tangent rays satisfy d^T M d = 0, M = c c^T - (|c|^2 - r^2) I; its centre solves
+M[:2, :2] x0 = -M[:2, 2], and u = fx x0 / W, v = fy y0 / H. The mean forward depth of the visible cap
+is approximated by z - (2/3) r z / |c| (the orthographic cap mean, tilted along the line of sight).
+Visibility becomes a smooth factor: a product of logistic ramps on how far the ellipse centre is
+inside each image border.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from newton_servo.kernels.params import TaskConsts
+
+
+@wp.func
+def sigmoid(x: float) -> float:
+    return 1.0 / (1.0 + wp.exp(-x))
+
+
+@wp.kernel
+def compute_analytic_cue(
+    cam_xform_w: wp.array[wp.transform],
+    target_pos_w: wp.array[wp.vec3],
+    intrinsics: wp.array[wp.vec4],
+    radius: float,
+    width: int,
+    height: int,
+    depth_range_m: float,
+    edge_softness_px: float,
+    # outputs
+    cue: wp.array[wp.vec4],
+):
+    """(u, v, d, soft visibility) of the target sphere, differentiable in the camera and target poses."""
+    env = wp.tid()
+    X = cam_xform_w[env]
+    p = wp.transform_point(wp.transform_inverse(X), target_pos_w[env])  # USD camera frame: x right, y up, -z
+    c = wp.vec3(p[0], -p[1], -p[2])  # pinhole frame
+    cc = wp.dot(c, c) - radius * radius
+    m00 = c[0] * c[0] - cc
+    m11 = c[1] * c[1] - cc
+    m01 = c[0] * c[1]
+    m02 = c[0] * c[2]
+    m12 = c[1] * c[2]
+    det = m00 * m11 - m01 * m01
+    x0 = (-m02 * m11 + m12 * m01) / det
+    y0 = (-m12 * m00 + m02 * m01) / det
+    k = intrinsics[0]
+    px = k[2] + k[0] * x0
+    py = k[3] + k[1] * y0
+    depth = c[2] - (2.0 / 3.0) * radius * c[2] / wp.length(c)
+    s = edge_softness_px
+    vis = sigmoid(px / s) * sigmoid((float(width) - px) / s) * sigmoid(py / s) * sigmoid((float(height) - py) / s)
+    vis = vis * sigmoid((c[2] - radius) * 20.0)  # in front of the camera
+    cue[env] = wp.vec4((px - k[2]) / float(width), (py - k[3]) / float(height), depth / depth_range_m, vis)
+
+
+@wp.kernel
+def compute_servo_action(
+    lin_vel_b: wp.array[wp.vec3],
+    ang_vel_b: wp.array[wp.vec3],
+    gravity_b: wp.array[wp.vec3],
+    cue: wp.array[wp.vec4],
+    cue_prev: wp.array[wp.vec4],
+    has_prev: float,
+    gains: wp.array[float],
+    signs: wp.vec4,
+    sign_d: float,
+    use_depth: float,
+    a_hover: float,
+    desired_depth_norm: float,
+    policy_dt_s: float,
+    thrust_limit: float,
+    moment_limit: float,
+    # outputs
+    action: wp.array2d[float],
+):
+    """The classical servo law (SPEC 6) with soft visibility gating; gains in `GAIN_NAMES` order:
+    kp_u, kd_u, kd_wz, kp_v, kd_v, kd_vz, kp_r, kd_r, kp_p, kd_p, kp_d, kd_d; signs = (s_u, s_v, s_r, s_p)."""
+    env = wp.tid()
+    c = cue[env]
+    cp = cue_prev[env]
+    vis = c[3]
+    du = has_prev * (c[0] - cp[0]) / policy_dt_s
+    dv = has_prev * (c[1] - cp[1]) / policy_dt_s
+    de = has_prev * (c[2] - cp[2]) / policy_dt_s
+    e_d = c[2] - desired_depth_norm
+    w = ang_vel_b[env]
+    g = gravity_b[env]
+    vz = lin_vel_b[env][2]
+    a_tz = vis * signs[0] * (gains[0] * c[0] + gains[1] * du) - gains[2] * w[2]
+    a_t = a_hover + vis * signs[1] * (gains[3] * c[1] + gains[4] * dv) - gains[5] * vz
+    a_tx = signs[2] * gains[6] * g[1] - gains[7] * w[0]
+    a_ty = signs[3] * gains[8] * g[0] - gains[9] * w[1] + use_depth * vis * sign_d * (gains[10] * e_d + gains[11] * de)
+    action[env, 0] = wp.clamp(a_t, -thrust_limit, thrust_limit)
+    action[env, 1] = wp.clamp(a_tx, -moment_limit, moment_limit)
+    action[env, 2] = wp.clamp(a_ty, -moment_limit, moment_limit)
+    action[env, 3] = wp.clamp(a_tz, -moment_limit, moment_limit)
+
+
+@wp.kernel
+def accumulate_servo_loss(
+    pos_w: wp.array[wp.vec3],
+    ang_vel_b: wp.array[wp.vec3],
+    cue: wp.array[wp.vec4],
+    consts: TaskConsts,
+    scale: float,
+    # outputs
+    loss: wp.array[float],
+    terms: wp.array2d[float],
+):
+    """loss += -scale * r_t with the servo reward's terms (SPEC 4), smoothed where they have kinks."""
+    env = wp.tid()
+    c = cue[env]
+    vis = c[3]
+    depth_err = c[2] * consts.depth_range_m - consts.desired_depth_m
+    r_center = vis * wp.exp(-(c[0] * c[0] + c[1] * c[1]) / (consts.center_scale * consts.center_scale))
+    r_depth = vis * wp.exp(-wp.sqrt(depth_err * depth_err + 1.0e-4) / consts.depth_scale_m)
+    w = ang_vel_b[env]
+    r_ang = wp.dot(w, w)
+    h = pos_w[env][2]
+    lo = wp.max(consts.safe_height_min_m - h, 0.0)
+    hi = wp.max(h - consts.safe_height_max_m, 0.0)
+    r_height = lo * lo + hi * hi
+    dt = consts.policy_dt_s
+    t0 = consts.weight_center * r_center * dt
+    t1 = consts.weight_depth * r_depth * dt
+    t2 = consts.weight_visible * vis * dt
+    t3 = -consts.weight_ang_vel * r_ang * dt
+    t4 = -consts.weight_height * r_height * dt
+    wp.atomic_add(terms, env, 0, t0)
+    wp.atomic_add(terms, env, 1, t1)
+    wp.atomic_add(terms, env, 2, t2)
+    wp.atomic_add(terms, env, 3, t3)
+    wp.atomic_add(terms, env, 4, t4)
+    wp.atomic_add(loss, 0, -scale * (t0 + t1 + t2 + t3 + t4))

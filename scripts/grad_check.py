@@ -1,0 +1,8 @@
+"""Check the tape's gradient against finite differences over several horizons. See --help."""
+
+import sys
+
+from newton_servo.cli_gradcheck import entry
+
+if __name__ == "__main__":
+    sys.exit(entry())

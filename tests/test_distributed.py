@@ -1,0 +1,36 @@
+"""torchrun with two CPU ranks (gloo): per-rank seeds, rank 0 alone writes, parameters agree after updates."""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+
+import torch
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_ranks_on_gloo(tmp_path, repo_root):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={free_port()}",
+           "scripts/train.py", "--device", "cpu", "--num-envs", "16", "--iterations", "3", "--save-interval", "1",
+           "--set", "ppo.num_steps_per_env=8", "--run-dir", str(run), "--eval-episodes", "0", "--print-every", "1"]
+    r = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    ranks = dict(re.findall(r"rank (\d)/2: env seed \d+, actor parameters sha256 ([0-9a-f]+)", r.stdout))
+    seeds = dict(re.findall(r"rank (\d)/2: env seed (\d+)", r.stdout))
+    assert set(ranks) == {"0", "1"}
+    assert ranks["0"] == ranks["1"]  # the averaged updates keep the ranks' policies identical
+    assert seeds == {"0": "0", "1": "1000"}  # each rank draws its own episodes
+    assert len([ln for ln in r.stdout.splitlines() if ln.startswith("it ")]) == 3  # rank 0 alone reports
+    assert len(list(run.glob("events.out.tfevents.*"))) == 1
+    assert (run / "curves.csv").read_text().count("\n") == 4  # header + 3 iterations, written once
+    ckpt = torch.load(run / "model_3.pt", weights_only=False)
+    meta = ckpt["infos"]["newton_servo"]
+    assert meta["world_size"] == 2 and meta["rank_seeds"] == [0, 1000]
