@@ -18,8 +18,8 @@ from newton_servo.config import ConfigError, apply_overrides
 
 CPU_NUM_ENVS = 1024
 GPU_NUM_ENVS = 4096
-MAIN_JOB_BUDGET = 16_000_000
-"""Env-steps of the default run: what a 2-core CPU trains in about 7 minutes (measured, README)."""
+MAIN_JOB_BUDGET = 12_000_000
+"""Env-steps of the default run: about 5 minutes of training on a 2-core CPU (measured, README)."""
 
 
 def build_parser() -> ArgumentParser:
