@@ -124,6 +124,13 @@ def tangent_extent(a: float, z: float, r: float) -> wp.vec2:
 
 
 @wp.func
+def sphere_inside_plane(a: float, z: float, r: float, t: float) -> bool:
+    """Whether a sphere (lateral coordinate a, forward depth z, radius r) reaches the inner side of the
+    frustum plane a = -z t through the camera origin (t: tangent of the half field of view there)."""
+    return (a + z * t) / wp.sqrt(1.0 + t * t) >= -r
+
+
+@wp.func
 def project_bounds(c: wp.vec3, r: float, k: wp.vec4, width: int, height: int, near_clip: float) -> wp.vec4i:
     """Pixels (x0, y0, x1, y1), inclusive, whose centres can see a sphere at c (camera frame) of radius r.
 
@@ -132,6 +139,11 @@ def project_bounds(c: wp.vec3, r: float, k: wp.vec4, width: int, height: int, ne
     """
     z = -c[2]
     if z + r <= near_clip:
+        return wp.vec4i(0, 0, -1, -1)
+    # outside one of the four side planes of the view frustum: nowhere in the image
+    if not (sphere_inside_plane(c[0], z, r, k[2] / k[0]) and sphere_inside_plane(-c[0], z, r, (float(width) - k[2]) / k[0])
+            and sphere_inside_plane(-c[1], z, r, k[3] / k[1])
+            and sphere_inside_plane(c[1], z, r, (float(height) - k[3]) / k[1])):
         return wp.vec4i(0, 0, -1, -1)
     if z - r <= near_clip:
         return wp.vec4i(0, 0, width - 1, height - 1)
