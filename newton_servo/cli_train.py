@@ -19,7 +19,9 @@ from newton_servo.config import ConfigError, apply_overrides
 CPU_NUM_ENVS = 1024
 GPU_NUM_ENVS = 4096
 MAIN_JOB_BUDGET = 12_000_000
-"""Env-steps of the default run: about 5 minutes of training on a 2-core CPU (measured, README)."""
+"""Env-steps of the default run on a CPU: about 5.5 minutes of training on 2 cores (measured, README)."""
+GPU_MAIN_JOB_BUDGET = 40_000_000
+"""Env-steps of the default run on a GPU: about 20 s of training on one H100 (measured, README)."""
 
 
 def build_parser() -> ArgumentParser:
@@ -28,7 +30,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--obs", choices=["full", "no_depth", "no_proprio", "state_only"], default="full")
     p.add_argument("--num-envs", type=positive_int, help=f"default {CPU_NUM_ENVS} on CPU, {GPU_NUM_ENVS} on GPU")
     p.add_argument("--budget", type=positive_int, default=None,
-                   help=f"training budget in env-steps (default {MAIN_JOB_BUDGET:,}); sets the iterations")
+                   help=f"training budget in env-steps (default {MAIN_JOB_BUDGET:,} on CPU, {GPU_MAIN_JOB_BUDGET:,} on GPU); "
+                        "sets the iterations")
     p.add_argument("--iterations", type=positive_int, help="PPO iterations (overrides --budget)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
@@ -59,9 +62,10 @@ def resolve_config(args):
     if world > 1 and device.startswith("cuda"):
         device = f"cuda:{local_rank}"  # under torchrun, one GPU per rank
     num_envs = args.num_envs or (GPU_NUM_ENVS if device.startswith("cuda") else CPU_NUM_ENVS)
+    default_budget = GPU_MAIN_JOB_BUDGET if device.startswith("cuda") else MAIN_JOB_BUDGET
     overrides = {
         "env.device": device, "env.num_envs": num_envs, "env.obs": args.obs, "env.perception.mode": args.perception,
-        "curriculum.kind": args.curriculum, "seed": args.seed, "budget_env_steps": args.budget or MAIN_JOB_BUDGET,
+        "curriculum.kind": args.curriculum, "seed": args.seed, "budget_env_steps": args.budget or default_budget,
     }
     if args.scene:
         overrides["env.scene.usd_path"] = str(pathlib.Path(args.scene).resolve())

@@ -102,6 +102,7 @@ class ServoEnv(VecEnv):
         self.step_log = z(EPISODE_FIELDS + 1)  # sums over episodes finished this step, then their count
         self.log_acc = z(EPISODE_FIELDS + 1)  # decayed sums over recently finished episodes
         self.log_values = z(len(LOG_KEYS))  # LOG_KEYS values
+        self._log_view = wp.to_torch(self.log_values)
         self.rng_state = wp.array(seed_rng_states(cfg.seed, n), dtype=wp.uint32, device=dev)
         self.policy_columns = wp.array(np.array(POLICY_COLUMNS[cfg.obs], dtype=np.int32), dtype=wp.int32, device=dev)
         self.num_obs = len(POLICY_COLUMNS[cfg.obs])
@@ -325,6 +326,16 @@ class ServoEnv(VecEnv):
         out["policy"].copy_(wp.to_torch(self.obs_policy))
         out["critic"].copy_(wp.to_torch(self.obs_critic))
         return out
+
+    @property
+    def log_keys(self) -> tuple[str, ...]:
+        """The names of `extras["log"]`, in the order of `log_tensor`."""
+        return LOG_KEYS
+
+    @property
+    def log_tensor(self) -> torch.Tensor:
+        """Every value of `extras["log"]` as one device tensor, updated in place by each step (no copy)."""
+        return self._log_view
 
     def _log_dict(self) -> dict[str, torch.Tensor]:
         values = wp.to_torch(self.log_values).clone()

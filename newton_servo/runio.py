@@ -117,7 +117,7 @@ def git_revision() -> dict:
 
 CURVE_KEYS = ("iteration", "env_steps", "progress", "steps_per_s", "Episode_Reward/total", "Metrics/episode_length",
               "Metrics/success", "Metrics/center_error", "Metrics/depth_error_m", "Metrics/visibility",
-              "Metrics/survival")
+              "Metrics/survival", "collect_s", "learn_s")
 
 
 def write_curves(run_dir, history: list[dict]) -> None:

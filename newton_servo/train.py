@@ -45,6 +45,8 @@ class PPOConfig:
     value_loss_coef: float = 1.0
     max_grad_norm: float = 1.0
     obs_normalization: bool = False
+    cuda_graph_update: bool = True
+    """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
 
     def to_rsl_rl(self, save_interval: int) -> dict:
         """rsl-rl 5.5's train config, built from a copy (rsl-rl edits the dict it gets)."""
@@ -61,7 +63,8 @@ class PPOConfig:
             "actor": actor,
             "critic": model(self.critic_hidden_dims),
             "algorithm": {
-                "class_name": "PPO", "learning_rate": self.learning_rate, "schedule": self.schedule,
+                "class_name": "newton_servo.ppo_graph:GraphedPPO", "graph_update": self.cuda_graph_update,
+                "learning_rate": self.learning_rate, "schedule": self.schedule,
                 "desired_kl": self.desired_kl, "num_learning_epochs": self.num_learning_epochs,
                 "num_mini_batches": self.num_mini_batches, "gamma": self.gamma, "lam": self.lam,
                 "clip_param": self.clip_param, "entropy_coef": self.entropy_coef,

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from newton_servo import cli_evaluate, cli_replay, cli_scene, cli_train
 from newton_servo.cli import run_main
@@ -60,7 +61,8 @@ TRAIN_CASES = [
     (["--run-dir", "{w}/existing_run"], "already holds a run"),
     (["--resume"], "--resume needs --run-dir"),
     (["--resume", "--run-dir", "{w}/nothing_here"], "no run to resume"),
-    (["--device", "cuda:0"], "no CUDA device"),
+    pytest.param(["--device", "cuda:0"], "no CUDA device",
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")),
     (["--curriculum", "reverse"], "invalid choice"),
 ]
 
