@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from newton_servo.cli import ArgumentParser, positive_int, run_main
 
+CPU_BUDGET = 4_000_000
+"""Env-steps per training run on a CPU: the committed study (35 runs in 68 min on 2 cores)."""
+GPU_BUDGET = 40_000_000
+"""Env-steps per training run on a GPU: the GPU main job's budget (about 21 s of training on an H100)."""
+
 
 def main(argv: list[str]) -> int:
     from newton_servo.study import StudyConfig  # noqa: PLC0415
@@ -12,7 +17,8 @@ def main(argv: list[str]) -> int:
     p = ArgumentParser(prog="reproduce.py", description="Run the paper's study: trainings, evaluations, tables, "
                                                         "figure and REPORT.md. A finished part is found and skipped.")
     p.add_argument("--seeds", type=positive_int, default=d.seeds)
-    p.add_argument("--budget", type=positive_int, default=d.budget_env_steps, help="env-steps per training run")
+    p.add_argument("--budget", type=positive_int, default=None,
+                   help=f"env-steps per training run (default {CPU_BUDGET:,} on CPU, {GPU_BUDGET:,} on GPU)")
     p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
     p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation run")
     p.add_argument("--device", default="auto")
@@ -25,7 +31,7 @@ def main(argv: list[str]) -> int:
 
     device = resolve_device(args.device)
     gpu = device.startswith("cuda")
-    cfg = StudyConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget, device=device,
+    cfg = StudyConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET), device=device,
                       num_envs=args.num_envs or (4096 if gpu else 1024), episodes=args.episodes,
                       jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus)
     result = run_study(cfg)

@@ -46,7 +46,7 @@ SHIFT_METHODS = ("direct", "visual")
 class StudyConfig:
     out: str = str(REPO_ROOT / "results")
     seeds: int = 5
-    budget_env_steps: int = 5_000_000
+    budget_env_steps: int = 4_000_000
     num_envs: int = 1024
     device: str = "cpu"
     episodes: int = 200
