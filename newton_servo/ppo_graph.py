@@ -36,9 +36,9 @@ class GraphedPPO(PPO):
         super().__init__(*args, optimizer=optimizer, **kwargs)
         self.graph_update = bool(graph_update) and self.graph_supported(optimizer) and str(self.device).startswith("cuda")
         self._graph: torch.cuda.CUDAGraph | None = None
-        self._updates_seen = 0
+        self._warmed_up = False
+        self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
         if self.graph_update:
-            self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, foreach=True)
 
@@ -56,7 +56,7 @@ class GraphedPPO(PPO):
         self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))
         if self._graph is not None:
             self._graph.replay()
-        elif self._updates_seen == 0:  # warm-up: eager, on a side stream, a real update
+        elif not self._warmed_up:  # warm-up: eager, on a side stream, a real update
             side = torch.cuda.Stream(device=self.device)
             side.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(side):
@@ -69,7 +69,7 @@ class GraphedPPO(PPO):
                 self.update_body()
             graph.replay()  # capturing records without running
             self._graph = graph
-        self._updates_seen += 1
+        self._warmed_up = True
         return self._finish_update()
 
     def _batch_size(self) -> int:
@@ -93,8 +93,6 @@ class GraphedPPO(PPO):
         self._perm = torch.zeros(self.num_mini_batches * self._mb, dtype=torch.long, device=self.device)
         self._sums = torch.zeros(3, device=self.device)
         self._adv = torch.zeros_like(st.returns)
-        if not hasattr(self, "_lr"):
-            self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
 
     def update_body(self) -> None:
         """Every epoch and mini-batch of rsl-rl's PPO update, with no host synchronisation.
@@ -195,5 +193,5 @@ class GraphedPPO(PPO):
                         state["step"] = state["step"].to(p.device, torch.float32)
             self._set_lr()
             self._graph = None
-            self._updates_seen = 0
+            self._warmed_up = False
         return result

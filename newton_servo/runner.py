@@ -3,7 +3,8 @@
 Added to rsl-rl's loop: the curriculum applied at the start of every iteration (and logged), episode
 statistics taken from the environment's device-side accumulators (no per-step host sync), atomic
 checkpoints that carry the curriculum progress and the run's config, a one-line progress report, and a
-stop flag checked between iterations. The rollout and the PPO update are rsl-rl's own.
+stop flag checked between iterations. The rollout is rsl-rl's; the update is rsl-rl's PPO, replayed as
+one CUDA graph on a single GPU (`newton_servo.ppo_graph.GraphedPPO`).
 """
 
 from __future__ import annotations
@@ -89,37 +90,28 @@ class ServoRunner(OnPolicyRunner):
         if self.is_distributed:
             alg.broadcast_parameters()  # every rank starts from rank 0's weights
         steps_per_it = cfg["num_steps_per_env"] * env.num_envs * self.gpu_world_size
-        log_view = getattr(env, "log_tensor", None)  # ServoEnv: every logged value in one device tensor
-        log_acc = torch.zeros_like(log_view) if log_view is not None else None
+        log_view = env.log_tensor  # every value of extras["log"] in one device tensor, updated in place
+        log_acc = torch.zeros_like(log_view)
         t_start = time.time()
         for it in range(start, total):
             t0 = time.time()
             p = self.progress(it)
             params = task_params(self.curriculum, p)
             env.set_task_params(params)
-            log_sum: dict[str, torch.Tensor] = {}
             with torch.inference_mode():
-                if log_view is not None:
-                    log_acc.zero_()
+                log_acc.zero_()
                 for _ in range(cfg["num_steps_per_env"]):
                     actions = alg.act(obs)
                     obs, rewards, dones, extras = env.step(actions.to(env.device))
                     obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
                     alg.process_env_step(obs, rewards, dones, extras)
-                    if log_view is not None:
-                        log_acc += log_view  # one kernel instead of one per logged value
-                    else:
-                        for k, v in extras["log"].items():
-                            log_sum[k] = log_sum[k] + v if k in log_sum else v.clone()
+                    log_acc += log_view  # one kernel instead of one per logged value
                 t1 = time.time()
                 alg.compute_returns(obs)
             loss = alg.update()
             t2 = time.time()
             self.current_learning_iteration = it + 1
-            if log_view is not None:
-                log_sum = dict(zip(env.log_keys, log_acc.unbind()))
-            values = torch.stack(list(log_sum.values())).cpu() / cfg["num_steps_per_env"] if log_sum else torch.zeros(0)
-            logs = dict(zip(log_sum, values.tolist()))
+            logs = dict(zip(env.log_keys, (log_acc / cfg["num_steps_per_env"]).tolist()))
             if any(v != v for v in logs.values()) or any(v != v for v in loss.values()):
                 raise FloatingPointError(f"non-finite training statistics at iteration {it}: {logs} {loss}")
             row = {
