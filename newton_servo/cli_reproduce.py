@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from newton_servo.cli import ArgumentParser, positive_int, run_main
+from newton_servo.cli import ArgumentParser, positive_float, positive_int, run_main
 
 CPU_BUDGET = 4_000_000
 """Env-steps per training run on a CPU: the committed study (35 runs in 68 min on 2 cores)."""
 GPU_BUDGET = 40_000_000
 """Env-steps per training run on a GPU: the GPU main job's budget (about 21 s of training on an H100)."""
+EXIT_PARTIAL = 75
+"""Exit status when --stop-after ended the call with work left (EX_TEMPFAIL: run it again to continue)."""
 
 
 def main(argv: list[str]) -> int:
@@ -25,6 +27,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
     p.add_argument("--gpus", type=positive_int, default=1, help="spread the training runs over this many GPUs")
     p.add_argument("--out", default=d.out)
+    p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
+                   help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
+                        f"with status {EXIT_PARTIAL}; the same command again continues. For time-limited slots")
     args = p.parse_args(argv)
     from newton_servo.study import run_study  # noqa: PLC0415
     from newton_servo.train import resolve_device  # noqa: PLC0415
@@ -33,8 +38,14 @@ def main(argv: list[str]) -> int:
     gpu = device.startswith("cuda")
     cfg = StudyConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET), device=device,
                       num_envs=args.num_envs or (4096 if gpu else 1024), episodes=args.episodes,
-                      jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus)
+                      jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus,
+                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
     result = run_study(cfg)
+    if "left" in result:
+        left = result["left"]
+        print(f"[newton-servo] stopped after {args.stop_after:g} min: {left['train']} training runs and "
+              f"{left['eval']} evaluations left; run the same command again to continue")
+        return EXIT_PARTIAL
     print(f"[newton-servo] wrote {len(result['tables'])} tables, training_curves.png and REPORT.md to {cfg.out}")
     for claim, verdict, evidence in result["claims"]:
         print(f"  {verdict:>14}: {claim} -- {evidence}")

@@ -54,6 +54,9 @@ class StudyConfig:
     """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
     gpus: int = 1
     """GPUs of this host to spread the training runs over (run i on cuda:i mod gpus)."""
+    stop_after_s: float | None = None
+    """Start no training run or evaluation after this many seconds [s] (those running finish), so a study
+    can be done in parts that each fit a time slot; None: run to the end."""
 
 
 def run_name(curriculum: str, obs: str, seed: int) -> str:
@@ -81,10 +84,14 @@ def job_device(cfg: StudyConfig, index: int) -> str:
     return cfg.device
 
 
-def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool, device: str | None = None) -> float:
+def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool, device: str | None = None,
+              deadline: float = float("inf")) -> float | None:
+    """Train one run to its budget; its wall-clock [s], or None where `deadline` (time.time()) had passed."""
     run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)
     if run_done(run_dir):
         return 0.0
+    if time.time() >= deadline:
+        return None
     cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--curriculum", curriculum, "--obs", obs,
            "--seed", str(seed), "--device", device or cfg.device, "--num-envs", str(cfg.num_envs), "--budget",
            str(cfg.budget_env_steps), "--run-dir", str(run_dir), "--eval-episodes", "0", "--print-every", "25"]
@@ -128,8 +135,9 @@ def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
     return pathlib.Path(cfg.out) / "evals" / f"{agent}__{cond}.json"
 
 
-def run_evaluations(cfg: StudyConfig, quiet: bool = False) -> float:
-    """Every evaluation not yet on disk; one environment per condition is reused across agents."""
+def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = float("inf")) -> tuple[float, int, int]:
+    """Every evaluation not yet on disk, none started after `deadline`; one environment per observation
+    variant is reused across agents. Returns (wall-clock [s], evaluations done, evaluations left)."""
     from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
     from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
@@ -139,6 +147,8 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False) -> float:
     todo = [(a, c) for a, c in eval_jobs(cfg) if not eval_path(cfg, a, c).is_file()]
     envs: dict = {}
     for i, (agent, cond) in enumerate(todo):
+        if time.time() >= deadline:
+            return time.time() - t0, i, len(todo) - i
         classical = agent in CLASSICAL
         obs = "full" if classical else agent.split("-")[1]
         ecfg = EvalConfig(episodes=cfg.episodes, runs=cfg.seeds if classical else 1,
@@ -159,7 +169,7 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False) -> float:
             m = res["metrics"]
             _log(f"eval {i + 1}/{len(todo)} {agent} [{cond}]: reward {m['reward']['mean']:.2f}, "
                  f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
-    return time.time() - t0
+    return time.time() - t0, len(todo), 0
 
 
 def _eval_env(env_cfg, ecfg):
@@ -172,35 +182,59 @@ def _eval_env(env_cfg, ecfg):
 
 
 def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
-    """Train what is missing, evaluate what is missing, then write the tables, figure and report."""
+    """Train what is missing, evaluate what is missing, then write the tables, figure and report.
+
+    With `cfg.stop_after_s`, stops starting work at that time and returns {"left": {...}} without the
+    outputs, which need every run; the same call again continues where this one stopped."""
     from newton_servo.study_report import write_outputs  # noqa: PLC0415
 
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     timing_path = out / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    t0 = time.time()
+    deadline = t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf")
     jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
     _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
          f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
-    t0 = time.time()
+    walls: list[float | None] = []
     if jobs:
         if cfg.jobs == 1:
-            walls = [train_one(cfg, *j, quiet) for j in jobs]
+            walls = [train_one(cfg, *j, quiet, deadline=deadline) for j in jobs]
         else:
             with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-                walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0])),
+                walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0]), deadline),
                                       enumerate(jobs)))
-        timing.setdefault("train_parts", []).append(
-            {"runs": len(jobs), "wall_s": time.time() - t0, "per_run_s": walls, "device": cfg.device,
-             "date": time.strftime("%Y-%m-%d %H:%M")})
+        done = [w for w in walls if w is not None]
+        if done:
+            timing.setdefault("train_parts", []).append(
+                {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "device": cfg.device,
+                 "card": _card(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M")})
     _write_timing(timing_path, timing)
+    train_left = sum(w is None for w in walls)
+    if train_left:
+        _log(f"stopped at the time limit: {train_left} training runs left; run the same command again to continue")
+        return {"left": {"train": train_left, "eval": len(eval_jobs(cfg))}}
     t1 = time.time()
-    ev = run_evaluations(cfg, quiet)
-    if ev > 1.0:
+    _, eval_done, eval_left = run_evaluations(cfg, quiet, deadline)
+    if eval_done:
         timing.setdefault("eval_parts", []).append({"wall_s": time.time() - t1, "device": cfg.device,
+                                                    "card": _card(cfg.device), "evals": eval_done,
                                                     "date": time.strftime("%Y-%m-%d %H:%M")})
     _write_timing(timing_path, timing)
+    if eval_left:
+        _log(f"stopped at the time limit: {eval_left} evaluations left; run the same command again to continue")
+        return {"left": {"train": 0, "eval": eval_left}}
     return write_outputs(cfg, timing)
+
+
+def _card(device: str) -> str:
+    """The name of the card a CUDA device is (for the timing record); the device string otherwise."""
+    if device.startswith("cuda"):
+        import torch  # noqa: PLC0415
+
+        return torch.cuda.get_device_name(torch.device(device))
+    return device
 
 
 def _write_timing(path, timing) -> None:

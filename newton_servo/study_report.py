@@ -242,6 +242,20 @@ def _machine(cfg: StudyConfig) -> str:
     return f"CPU {machine_name('cpu')}"
 
 
+def _parts(timing: dict) -> str:
+    """Each call's share of the study, as 'training 12 runs in 4.1 min on cuda:0 (card, 8 at once, date)'."""
+    def where(p: dict) -> str:
+        card = p.get("card", p["device"])
+        return f"{p['device']}" + (f", {card}" if card != p["device"] else "")
+
+    parts = [f"training {p['runs']} runs in {p['wall_s'] / 60:.1f} min on {where(p)}"
+             f"{', %d at once' % p['jobs'] if p.get('jobs', 1) > 1 else ''} ({p['date']})"
+             for p in timing.get("train_parts", [])]
+    parts += [f"evaluation{' of %d' % p['evals'] if 'evals' in p else ''} in {p['wall_s'] / 60:.1f} min on "
+              f"{where(p)} ({p['date']})" for p in timing.get("eval_parts", [])]
+    return "; ".join(parts) or "none recorded"
+
+
 def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
     rev = git_revision()
     train_s = sum(p["wall_s"] for p in timing.get("train_parts", []))
@@ -255,9 +269,8 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         f"- Machine: {_machine(cfg)}, Python {platform.python_version()}; device `{cfg.device}`.",
         f"- Budget: {cfg.budget_env_steps:,} env-steps per training run ({cfg.num_envs} environments), the same for "
         f"every curriculum and variant; {cfg.seeds} seeds; {cfg.episodes} episodes per evaluation run.",
-        f"- Wall-clock: training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min "
-        f"(parts: " + ", ".join(f"{p['runs']} runs in {p['wall_s'] / 60:.1f} min on {p['device']} ({p['date']})"
-                                for p in timing.get("train_parts", [])) + ").",
+        f"- Wall-clock: training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min, "
+        f"{(train_s + eval_s) / 60:.1f} min in all. Parts: " + _parts(timing) + ".",
         "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). 'Comparable' "
         f"means Welch's t-test over runs finds no difference at alpha = {ALPHA}; 'better' / 'less' means a difference "
         f"in that direction with p < {ALPHA}. With {cfg.seeds} runs per method the test has little power: read "

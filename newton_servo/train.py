@@ -13,6 +13,7 @@ import io
 import math
 import pathlib
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -214,6 +215,20 @@ def export_policy(runner, run_dir) -> None:
     sys.stdout = io.StringIO()
     try:
         atomic_export(run_dir / "policy.pt", lambda p: runner.export_policy_to_jit(str(p.parent), p.name))
-        atomic_export(run_dir / "policy.onnx", lambda p: runner.export_policy_to_onnx(str(p.parent), p.name))
+        export_onnx(runner, run_dir / "policy.onnx")
     finally:
         sys.stdout = stdout
+
+
+def export_onnx(runner, path) -> None:
+    """The policy as one self-contained ONNX file, written atomically.
+
+    torch.onnx puts the weights in a side file named after the file it writes (here a temporary name), so
+    the model is exported into a scratch folder, read back with its weights, and saved as a single file."""
+    import onnx  # noqa: PLC0415
+
+    path = pathlib.Path(path)
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".onnx-") as scratch:
+        runner.export_policy_to_onnx(scratch, path.name)
+        model = onnx.load(str(pathlib.Path(scratch) / path.name))  # with the external weights, now inline
+    atomic_export(path, lambda p: onnx.save_model(model, str(p)))

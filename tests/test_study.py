@@ -6,11 +6,20 @@ import json
 import subprocess
 import sys
 
+from newton_servo.study import StudyConfig, eval_jobs, run_done, run_evaluations
+
 
 def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     out = tmp_path / "results"
     cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "2", "--budget", "768", "--num-envs", "32",
            "--episodes", "4", "--device", "cpu", "--out", str(out)]
+    cfg = StudyConfig(out=str(out), seeds=2, episodes=4)
+    assert run_evaluations(cfg, quiet=True, deadline=0.0)[1:] == (0, len(eval_jobs(cfg)))  # none started late
+    part = subprocess.run(cmd + ["--stop-after", "0.001"], cwd=repo_root, capture_output=True, text=True, timeout=600)
+    assert part.returncode == 75, part.stdout[-2000:] + part.stderr[-2000:]  # stopped with work left
+    assert "run the same command again to continue" in part.stdout and not (out / "REPORT.md").exists()
+    first = sum(run_done(p) for p in (out / "runs").iterdir()) if (out / "runs").is_dir() else 0
+    assert first < 14
     r = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for t in ("table1_curricula", "table2_ablation", "table3_motion", "table4_robustness", "table5_intrinsics"):
@@ -29,5 +38,8 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert again.returncode == 0, again.stderr[-2000:]
     assert "14 of 14 training runs already done; 0 to go" in again.stdout
     assert {p: p.stat().st_mtime_ns for p in evals} == stamp  # nothing re-evaluated
+    assert f"{first} of 14 training runs already done" in r.stdout  # the second call went on from the first
     timing = json.loads((out / "timing.json").read_text())
-    assert len(timing["train_parts"]) == 1
+    assert sum(p["runs"] for p in timing["train_parts"]) == 14 and len(timing["train_parts"]) == 1 + (first > 0)
+    assert len(timing["eval_parts"]) == 1 and timing["eval_parts"][0]["evals"] == len(evals)
+    assert "training 14 runs" in report or first > 0

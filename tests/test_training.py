@@ -59,6 +59,25 @@ def test_two_iterations_every_curriculum_and_variant(tmp_path, kind, obs):
     for name in ("config.json", "curves.csv", "model_1.pt", "model_2.pt", "policy.onnx", "policy.pt"):
         assert (tmp_path / "run" / name).is_file(), name
     assert list((tmp_path / "run").glob("events.out.tfevents.*"))
+    assert not [p.name for p in (tmp_path / "run").iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_onnx_policy_is_one_self_contained_file(tmp_path):
+    import onnx
+    import onnx.reference
+
+    runner = train(tiny(), tmp_path / "run", quiet=True)
+    moved = tmp_path / "elsewhere" / "p.onnx"  # a copy of the file alone must still carry its weights
+    moved.parent.mkdir()
+    moved.write_bytes((tmp_path / "run" / "policy.onnx").read_bytes())
+    model = onnx.load(str(moved))
+    onnx.checker.check_model(model)
+    obs = np.linspace(-1.0, 1.0, 12, dtype=np.float32)[None]
+    (got,) = onnx.reference.ReferenceEvaluator(model).run(None, {model.graph.input[0].name: obs})
+    policy = runner.alg.get_policy().as_onnx(verbose=False).to("cpu").eval()
+    with torch.no_grad():
+        want = policy(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
 def test_resume_continues_iteration_and_progress(tmp_path):
