@@ -65,8 +65,12 @@ class GraphedPPO(PPO):
         else:
             torch.cuda.synchronize(self.device)
             graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph):
-                self.update_body()
+            try:
+                with torch.cuda.graph(graph):
+                    self.update_body()
+            except RuntimeError as exc:
+                raise RuntimeError(f"capturing the PPO update as a CUDA graph failed ({exc}); train without it: "
+                                   "--set ppo.cuda_graph_update=false") from exc
             graph.replay()  # capturing records without running
             self._graph = graph
         self._warmed_up = True

@@ -11,6 +11,7 @@ import newton
 from conftest import make_env
 from newton_servo.config import EnvConfig
 from newton_servo.diff_rollout import DiffRollout, RolloutConfig
+from newton_servo.kernels.diff import compute_servo_action
 from newton_servo.tuning import gains_to_vector
 from newton_servo.agents import load_gains
 
@@ -138,3 +139,33 @@ def test_a_few_adam_steps_lower_the_loss():
                                                                resample=False), start=naive_gains(), progress=None)
     losses = [h["loss"] for h in res["history"]]
     assert losses[-1] < losses[0] - 0.01
+
+
+@pytest.mark.parametrize("depth", [False, True])
+def test_servo_kernel_is_the_evaluated_classical_law_where_the_target_is_visible(depth):
+    """The tape's Warp servo law (soft gate) and the evaluated torch law (hard gate) agree at visibility 1."""
+    import torch
+
+    from newton_servo.controllers import GAIN_NAMES, ClassicalServo, ServoGains
+
+    n, dt, a_hover, desired = 64, 0.02, 2.0 / 1.9 - 1.0, 0.4
+    rng = np.random.default_rng(3)
+    gains = ServoGains(**{k: float(v) for k, v in zip(GAIN_NAMES, rng.uniform(0.1, 1.0, len(GAIN_NAMES)))})
+    obs0, obs1 = (rng.uniform(-0.4, 0.4, (n, 12)).astype(np.float32) for _ in range(2))
+    obs0[:, 11] = rng.uniform(0.1, 0.9, n)
+    obs1[:, 9:12] = obs0[:, 9:12] + rng.normal(0.0, 0.004, (n, 3))  # the cue moves a little in one step
+    law = ClassicalServo(gains, depth, n, thrust_to_weight=1.9, desired_depth_norm=desired, policy_dt_s=dt)
+    law(torch.from_numpy(obs0))
+    want = law(torch.from_numpy(obs1)).numpy()  # second step: finite-difference rates are on
+    dev = "cpu"
+    vec = lambda a: wp.array(a, dtype=wp.vec3, device=dev)  # noqa: E731
+    cue = lambda o: wp.array(np.c_[o[:, 9:12], np.ones(n)].astype(np.float32), dtype=wp.vec4, device=dev)  # noqa: E731
+    out = wp.zeros((n, 4), dtype=float, device=dev)
+    g = gains
+    wp.launch(compute_servo_action, dim=n,
+              inputs=[vec(obs1[:, 0:3]), vec(obs1[:, 3:6]), vec(obs1[:, 6:9]), cue(obs1), cue(obs0), 1.0,
+                      wp.array(gains_to_vector(g), dtype=float, device=dev), wp.vec4(g.s_u, g.s_v, g.s_r, g.s_p),
+                      g.s_d, 1.0 if depth else 0.0, a_hover, desired, dt, g.thrust_limit, g.moment_limit],
+              outputs=[out], device=dev)
+    np.testing.assert_allclose(out.numpy(), want, rtol=1e-5, atol=1e-5)
+    assert np.abs(want).max() > 0.1 and (np.abs(want) < g.moment_limit).mean() > 0.3  # not all clamped
