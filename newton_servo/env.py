@@ -36,6 +36,9 @@ POLICY_COLUMNS = {
 PRIVILEGED_DIM = 5
 """Critic extras: target position in the body frame (3), true normalised depth, visibility."""
 
+LOG_RING = 256
+"""Steps whose `extras["log"]` snapshots stay valid (more than any rollout length rsl-rl is run with)."""
+
 
 def seed_rng_states(seed: int, num_envs: int) -> np.ndarray:
     """A distinct, reproducible 32-bit RNG state per environment."""
@@ -103,6 +106,11 @@ class ServoEnv(VecEnv):
         self.log_acc = z(EPISODE_FIELDS + 1)  # decayed sums over recently finished episodes
         self.log_values = z(len(LOG_KEYS))  # LOG_KEYS values
         self._log_view = wp.to_torch(self.log_values)
+        # extras["log"] of the last LOG_RING steps: rsl-rl's logger keeps each step's dict until the end of
+        # the iteration, so every step gets its own snapshot, in preallocated slots (no allocation per step)
+        self._log_ring = torch.zeros(LOG_RING, len(LOG_KEYS), device=self._log_view.device)
+        self._log_dicts = [dict(zip(LOG_KEYS, row.unbind())) for row in self._log_ring]
+        self._log_slot = 0
         self.rng_state = wp.array(seed_rng_states(cfg.seed, n), dtype=wp.uint32, device=dev)
         self.policy_columns = wp.array(np.array(POLICY_COLUMNS[cfg.obs], dtype=np.int32), dtype=wp.int32, device=dev)
         self.num_obs = len(POLICY_COLUMNS[cfg.obs])
@@ -338,8 +346,11 @@ class ServoEnv(VecEnv):
         return self._log_view
 
     def _log_dict(self) -> dict[str, torch.Tensor]:
-        values = wp.to_torch(self.log_values).clone()
-        return dict(zip(LOG_KEYS, values.unbind()))
+        """This step's `extras["log"]`: a snapshot that stays valid for the next LOG_RING - 1 steps."""
+        slot = self._log_slot
+        self._log_ring[slot].copy_(self._log_view)
+        self._log_slot = (slot + 1) % LOG_RING
+        return self._log_dicts[slot]
 
     def _graph_capturable(self) -> bool:
         return wp.is_mempool_enabled(wp.get_device(self.device))

@@ -121,3 +121,15 @@ def test_step_runs_without_nan_for_random_actions():
     logs = extras["log"]
     assert set(logs) >= {"Episode_Reward/center", "Metrics/success", "Metrics/survival"}
     assert all(torch.isfinite(v) for v in logs.values())
+
+
+def test_each_steps_log_is_a_snapshot_that_later_steps_leave_alone():
+    """rsl-rl keeps every step's extras["log"] until the iteration ends: they must not alias the live values."""
+    env = make_env(16)
+    kept = []
+    for _ in range(80):
+        extras = env.step(torch.rand(16, 4) * 4 - 2)[3]  # saturated: crashes end episodes, the log moves
+        kept.append((extras["log"], env.log_tensor.clone()))
+    for logs, at_step in kept:
+        assert torch.equal(torch.stack([logs[k] for k in env.log_keys]), at_step)
+    assert len({tuple(t.tolist()) for _, t in kept}) > 2  # the values did change between steps
