@@ -135,16 +135,19 @@ def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
     return pathlib.Path(cfg.out) / "evals" / f"{agent}__{cond}.json"
 
 
-def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = float("inf")) -> tuple[float, int, int]:
-    """Every evaluation not yet on disk, none started after `deadline`; one environment per observation
-    variant is reused across agents. Returns (wall-clock [s], evaluations done, evaluations left)."""
+def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = float("inf"),
+                    classical_only: bool = False) -> tuple[float, int, int]:
+    """Every evaluation not yet on disk (of the classical controllers only, with `classical_only`), none
+    started after `deadline`; one environment per observation variant is reused across agents.
+    Returns (wall-clock [s], evaluations done, evaluations left)."""
     from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
     from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
     from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
 
     t0 = time.time()
-    todo = [(a, c) for a, c in eval_jobs(cfg) if not eval_path(cfg, a, c).is_file()]
+    todo = [(a, c) for a, c in eval_jobs(cfg)
+            if not eval_path(cfg, a, c).is_file() and (a in CLASSICAL or not classical_only)]
     envs: dict = {}
     for i, (agent, cond) in enumerate(todo):
         if time.time() >= deadline:
@@ -201,10 +204,12 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     if jobs:
         if cfg.jobs == 1:
             walls = [train_one(cfg, *j, quiet, deadline=deadline) for j in jobs]
-        else:
-            with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
+        else:  # training runs in subprocesses; meanwhile this process evaluates the classical controllers
+            with ThreadPoolExecutor(max_workers=cfg.jobs + 1) as pool:
+                side = pool.submit(_timed_evaluations, cfg, quiet, deadline, True)
                 walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0]), deadline),
                                       enumerate(jobs)))
+                _record_eval_part(timing, cfg, *side.result(), "classical controllers, during training")
         done = [w for w in walls if w is not None]
         if done:
             timing.setdefault("train_parts", []).append(
@@ -215,17 +220,25 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     if train_left:
         _log(f"stopped at the time limit: {train_left} training runs left; run the same command again to continue")
         return {"left": {"train": train_left, "eval": len(eval_jobs(cfg))}}
-    t1 = time.time()
-    _, eval_done, eval_left = run_evaluations(cfg, quiet, deadline)
-    if eval_done:
-        timing.setdefault("eval_parts", []).append({"wall_s": time.time() - t1, "device": cfg.device,
-                                                    "card": _card(cfg.device), "evals": eval_done,
-                                                    "date": time.strftime("%Y-%m-%d %H:%M")})
+    _record_eval_part(timing, cfg, *_timed_evaluations(cfg, quiet, deadline))
+    eval_left = sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))
     _write_timing(timing_path, timing)
     if eval_left:
         _log(f"stopped at the time limit: {eval_left} evaluations left; run the same command again to continue")
         return {"left": {"train": 0, "eval": eval_left}}
     return write_outputs(cfg, timing)
+
+
+def _timed_evaluations(cfg: StudyConfig, quiet: bool, deadline: float, classical_only: bool = False):
+    wall, done, _ = run_evaluations(cfg, quiet, deadline, classical_only)
+    return wall, done
+
+
+def _record_eval_part(timing: dict, cfg: StudyConfig, wall_s: float, done: int, what: str = "") -> None:
+    if done:
+        timing.setdefault("eval_parts", []).append(
+            {"wall_s": wall_s, "evals": done, "device": cfg.device, "card": _card(cfg.device),
+             "date": time.strftime("%Y-%m-%d %H:%M"), **({"what": what} if what else {})})
 
 
 def _card(device: str) -> str:

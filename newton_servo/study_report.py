@@ -251,7 +251,8 @@ def _parts(timing: dict) -> str:
     parts = [f"training {p['runs']} runs in {p['wall_s'] / 60:.1f} min on {where(p)}"
              f"{', %d at once' % p['jobs'] if p.get('jobs', 1) > 1 else ''} ({p['date']})"
              for p in timing.get("train_parts", [])]
-    parts += [f"evaluation{' of %d' % p['evals'] if 'evals' in p else ''} in {p['wall_s'] / 60:.1f} min on "
+    parts += [f"evaluation{' of %d' % p['evals'] if 'evals' in p else ''}"
+              f"{' (%s)' % p['what'] if p.get('what') else ''} in {p['wall_s'] / 60:.1f} min on "
               f"{where(p)} ({p['date']})" for p in timing.get("eval_parts", [])]
     return "; ".join(parts) or "none recorded"
 
@@ -260,6 +261,7 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
     rev = git_revision()
     train_s = sum(p["wall_s"] for p in timing.get("train_parts", []))
     eval_s = sum(p["wall_s"] for p in timing.get("eval_parts", []))
+    overlap_s = sum(p["wall_s"] for p in timing.get("eval_parts", []) if p.get("what", "").endswith("during training"))
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
         "",
@@ -269,8 +271,9 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         f"- Machine: {_machine(cfg)}, Python {platform.python_version()}; device `{cfg.device}`.",
         f"- Budget: {cfg.budget_env_steps:,} env-steps per training run ({cfg.num_envs} environments), the same for "
         f"every curriculum and variant; {cfg.seeds} seeds; {cfg.episodes} episodes per evaluation run.",
-        f"- Wall-clock: training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min, "
-        f"{(train_s + eval_s) / 60:.1f} min in all. Parts: " + _parts(timing) + ".",
+        f"- Wall-clock: training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min"
+        f"{' (%.1f min of it alongside the training)' % (overlap_s / 60) if overlap_s else ''}, "
+        f"{(train_s + eval_s - overlap_s) / 60:.1f} min in all. Parts: " + _parts(timing) + ".",
         "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). 'Comparable' "
         f"means Welch's t-test over runs finds no difference at alpha = {ALPHA}; 'better' / 'less' means a difference "
         f"in that direction with p < {ALPHA}. With {cfg.seeds} runs per method the test has little power: read "

@@ -20,7 +20,8 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert "run the same command again to continue" in part.stdout and not (out / "REPORT.md").exists()
     first = sum(run_done(p) for p in (out / "runs").iterdir()) if (out / "runs").is_dir() else 0
     assert first < 14
-    r = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=1500)
+    # two runs at once (subprocesses), the classical controllers evaluated meanwhile
+    r = subprocess.run(cmd + ["--jobs", "2"], cwd=repo_root, capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for t in ("table1_curricula", "table2_ablation", "table3_motion", "table4_robustness", "table5_intrinsics"):
         assert (out / f"{t}.md").read_text().startswith("|"), t
@@ -41,5 +42,7 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert f"{first} of 14 training runs already done" in r.stdout  # the second call went on from the first
     timing = json.loads((out / "timing.json").read_text())
     assert sum(p["runs"] for p in timing["train_parts"]) == 14 and len(timing["train_parts"]) == 1 + (first > 0)
-    assert len(timing["eval_parts"]) == 1 and timing["eval_parts"][0]["evals"] == len(evals)
-    assert "training 14 runs" in report or first > 0
+    assert sum(p["evals"] for p in timing["eval_parts"]) == len(evals)
+    side = [p for p in timing["eval_parts"] if p.get("what") == "classical controllers, during training"]
+    assert len(side) == 1 and side[0]["evals"] == 2 * 8  # every classical evaluation ran beside the training
+    assert "alongside the training" in report and "2 at once" in report
