@@ -131,6 +131,7 @@ class ServoEnv(VecEnv):
         self.time_out_t = t(self.time_out)
         self.episode_length_t = t(self.episode_length)
         self.obs_full_t = t(self.obs_full)
+        self._obs_src = {"policy": t(self.obs_policy), "critic": t(self.obs_critic)}
         # rsl-rl keeps a reference to the observations it acted on until after the next step: alternate
         # between two output buffers so a step never overwrites them.
         self._obs_out = [
@@ -331,8 +332,8 @@ class ServoEnv(VecEnv):
     def _publish_obs(self) -> TensorDict:
         self._flip ^= 1
         out = self._obs_out[self._flip]
-        out["policy"].copy_(wp.to_torch(self.obs_policy))
-        out["critic"].copy_(wp.to_torch(self.obs_critic))
+        for key, src in self._obs_src.items():
+            out[key].copy_(src)
         return out
 
     @property

@@ -40,6 +40,8 @@ CONDITIONS: dict[str, ConditionsConfig] = {
 }
 SHIFT_METHODS = ("direct", "visual")
 """Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
+BESIDE_TRAINING = "classical controllers, during training"
+"""The label of the evaluation part that runs while the training subprocesses do."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,42 +208,37 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
             walls = [train_one(cfg, *j, quiet, deadline=deadline) for j in jobs]
         else:  # training runs in subprocesses; meanwhile this process evaluates the classical controllers
             with ThreadPoolExecutor(max_workers=cfg.jobs + 1) as pool:
-                side = pool.submit(_timed_evaluations, cfg, quiet, deadline, True)
+                side = pool.submit(run_evaluations, cfg, quiet, deadline, True)
                 walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0]), deadline),
                                       enumerate(jobs)))
-                _record_eval_part(timing, cfg, *side.result(), "classical controllers, during training")
+                _record_eval_part(timing, cfg, side.result(), BESIDE_TRAINING)
         done = [w for w in walls if w is not None]
         if done:
             timing.setdefault("train_parts", []).append(
                 {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "device": cfg.device,
-                 "card": _card(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M")})
+                 "card": card_name(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M")})
     _write_timing(timing_path, timing)
     train_left = sum(w is None for w in walls)
-    if train_left:
-        _log(f"stopped at the time limit: {train_left} training runs left; run the same command again to continue")
-        return {"left": {"train": train_left, "eval": len(eval_jobs(cfg))}}
-    _record_eval_part(timing, cfg, *_timed_evaluations(cfg, quiet, deadline))
-    eval_left = sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))
-    _write_timing(timing_path, timing)
-    if eval_left:
-        _log(f"stopped at the time limit: {eval_left} evaluations left; run the same command again to continue")
-        return {"left": {"train": 0, "eval": eval_left}}
+    if not train_left:  # the learned policies can be evaluated only once every run is trained
+        _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
+        _write_timing(timing_path, timing)
+    left = {"train": train_left, "eval": sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))}
+    if left["train"] or left["eval"]:
+        _log(f"stopped at the time limit: {left['train']} training runs and {left['eval']} evaluations left")
+        return {"left": left}
     return write_outputs(cfg, timing)
 
 
-def _timed_evaluations(cfg: StudyConfig, quiet: bool, deadline: float, classical_only: bool = False):
-    wall, done, _ = run_evaluations(cfg, quiet, deadline, classical_only)
-    return wall, done
-
-
-def _record_eval_part(timing: dict, cfg: StudyConfig, wall_s: float, done: int, what: str = "") -> None:
+def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int], what: str = "") -> None:
+    """Add one evaluation part (`run_evaluations`' result) to the timing record, if it evaluated anything."""
+    wall_s, done, _ = result
     if done:
         timing.setdefault("eval_parts", []).append(
-            {"wall_s": wall_s, "evals": done, "device": cfg.device, "card": _card(cfg.device),
+            {"wall_s": wall_s, "evals": done, "device": cfg.device, "card": card_name(cfg.device),
              "date": time.strftime("%Y-%m-%d %H:%M"), **({"what": what} if what else {})})
 
 
-def _card(device: str) -> str:
+def card_name(device: str) -> str:
     """The name of the card a CUDA device is (for the timing record); the device string otherwise."""
     if device.startswith("cuda"):
         import torch  # noqa: PLC0415

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from newton_servo.runio import atomic_write_bytes, atomic_write_text, git_revision, read_curves
-from newton_servo.study import ABLATIONS, CURRICULA, StudyConfig, eval_path, run_name
+from newton_servo.study import ABLATIONS, BESIDE_TRAINING, CURRICULA, StudyConfig, card_name, eval_path, run_name
 
 NAMES = {"direct": "Direct PPO", "visual": "Visual PPO", "dynamics": "Dynamics PPO", "joint": "Joint PPO",
          "classical2d": "Classical 2D", "classical3d": "Classical 3D"}
@@ -234,9 +234,7 @@ def write_outputs(cfg: StudyConfig, timing: dict) -> dict:
 
 def _machine(cfg: StudyConfig) -> str:
     if cfg.device.startswith("cuda"):
-        import torch  # noqa: PLC0415
-
-        return f"GPU {torch.cuda.get_device_name(0)}"
+        return f"GPU {card_name(cfg.device)}"
     from newton_servo.bench import machine_name  # noqa: PLC0415
 
     return f"CPU {machine_name('cpu')}"
@@ -261,7 +259,7 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
     rev = git_revision()
     train_s = sum(p["wall_s"] for p in timing.get("train_parts", []))
     eval_s = sum(p["wall_s"] for p in timing.get("eval_parts", []))
-    overlap_s = sum(p["wall_s"] for p in timing.get("eval_parts", []) if p.get("what", "").endswith("during training"))
+    overlap_s = sum(p["wall_s"] for p in timing.get("eval_parts", []) if p.get("what") == BESIDE_TRAINING)
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
         "",

@@ -50,6 +50,13 @@ def _fill(alg, seed: int) -> None:
         alg.compute_returns(obs)
 
 
+def _fill_alike(algs, it: int) -> None:
+    """The same rollout (same random draws) into each algorithm's storage."""
+    for alg in algs:
+        torch.manual_seed(100 + it)
+        _fill(alg, it)
+
+
 def _params(alg) -> torch.Tensor:
     return torch.cat([p.detach().flatten().cpu() for p in chain_params(alg)])
 
@@ -63,10 +70,7 @@ def test_update_body_matches_rsl_rl_update_on_cpu():
     assert not ours.graph_update  # rsl-rl's own update on a CPU
     assert torch.equal(_params(ref), _params(ours))
     for it in range(3):
-        torch.manual_seed(100 + it)
-        _fill(ref, it)
-        torch.manual_seed(100 + it)
-        _fill(ours, it)
+        _fill_alike((ref, ours), it)
         torch.manual_seed(7 + it)
         losses_ref = ref.update()
         torch.manual_seed(7 + it)  # the same permutation as rsl-rl's generator draws
@@ -103,10 +107,7 @@ def test_cuda_graph_replays_the_eager_update():
     graphed = _build(GraphedPPO, "cuda:0")
     assert graphed.graph_update and not eager.graph_update
     for it in range(4):  # 0: warm-up (eager), 1: capture + replay, 2-3: replays
-        torch.manual_seed(100 + it)
-        _fill(eager, it)
-        torch.manual_seed(100 + it)
-        _fill(graphed, it)
+        _fill_alike((eager, graphed), it)
         torch.manual_seed(7 + it)
         losses_ref = eager.update()
         torch.manual_seed(7 + it)
