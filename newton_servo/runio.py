@@ -105,14 +105,26 @@ def latest_good_checkpoint(run_dir, map_location="cpu") -> tuple[pathlib.Path, d
 
 
 def git_revision() -> dict:
-    """Commit and dirty state of the repository the code runs from."""
+    """Commit and dirty state of the repository the code runs from.
+
+    Where the code runs from a copy without `.git` (a device machine), `NEWTON_SERVO_COMMIT` names the commit
+    the copy was made from; the copy is then not known to be dirty."""
     def run(*args):
         try:
             return subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    return {"commit": run("rev-parse", "HEAD") or "unknown", "dirty": bool(run("status", "--porcelain"))}
+    commit = run("rev-parse", "HEAD")
+    if not commit:
+        return {"commit": os.environ.get("NEWTON_SERVO_COMMIT", "unknown"), "dirty": False}
+    return {"commit": commit, "dirty": bool(run("status", "--porcelain"))}
+
+
+def short_revision(rev: dict | None = None) -> str:
+    """'1e81591abc' or '1e81591abc+dirty': the commit for a record a person reads."""
+    rev = rev or git_revision()
+    return rev["commit"][:10] + ("+dirty" if rev["dirty"] else "")
 
 
 CURVE_KEYS = ("iteration", "env_steps", "progress", "steps_per_s", "Episode_Reward/total", "Metrics/episode_length",

@@ -25,6 +25,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 from newton_servo.config import REPO_ROOT, ConditionsConfig
+from newton_servo.runio import short_revision
 
 CURRICULA = ("direct", "visual", "dynamics", "joint")
 ABLATIONS = ("full", "no_depth", "no_proprio", "state_only")
@@ -216,7 +217,8 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
         if done:
             timing.setdefault("train_parts", []).append(
                 {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "device": cfg.device,
-                 "card": card_name(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M")})
+                 "card": card_name(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M"),
+                 "commit": short_revision()})
     _write_timing(timing_path, timing)
     train_left = sum(w is None for w in walls)
     if not train_left:  # the learned policies can be evaluated only once every run is trained
@@ -235,7 +237,7 @@ def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, 
     if done:
         timing.setdefault("eval_parts", []).append(
             {"wall_s": wall_s, "evals": done, "device": cfg.device, "card": card_name(cfg.device),
-             "date": time.strftime("%Y-%m-%d %H:%M"), **({"what": what} if what else {})})
+             "date": time.strftime("%Y-%m-%d %H:%M"), "commit": short_revision(), **({"what": what} if what else {})})
 
 
 def card_name(device: str) -> str:

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from newton_servo.runio import atomic_write_bytes, atomic_write_text, git_revision, read_curves
+from newton_servo.runio import atomic_write_bytes, atomic_write_text, read_curves, short_revision
 from newton_servo.study import ABLATIONS, BESIDE_TRAINING, CURRICULA, StudyConfig, card_name, eval_path, run_name
 
 NAMES = {"direct": "Direct PPO", "visual": "Visual PPO", "dynamics": "Dynamics PPO", "joint": "Joint PPO",
@@ -246,25 +246,29 @@ def _parts(timing: dict) -> str:
         card = p.get("card", p["device"])
         return f"{p['device']}" + (f", {card}" if card != p["device"] else "")
 
+    def when(p: dict) -> str:
+        return p["date"] + (f", at {p['commit']}" if p.get("commit") else "")
+
     parts = [f"training {p['runs']} runs in {p['wall_s'] / 60:.1f} min on {where(p)}"
-             f"{', %d at once' % p['jobs'] if p.get('jobs', 1) > 1 else ''} ({p['date']})"
+             f"{', %d at once' % p['jobs'] if p.get('jobs', 1) > 1 else ''} ({when(p)})"
              for p in timing.get("train_parts", [])]
     parts += [f"evaluation{' of %d' % p['evals'] if 'evals' in p else ''}"
               f"{' (%s)' % p['what'] if p.get('what') else ''} in {p['wall_s'] / 60:.1f} min on "
-              f"{where(p)} ({p['date']})" for p in timing.get("eval_parts", [])]
+              f"{where(p)} ({when(p)})" for p in timing.get("eval_parts", [])]
     return "; ".join(parts) or "none recorded"
 
 
 def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
-    rev = git_revision()
+    made_at = sorted({p["commit"] for p in timing.get("train_parts", []) + timing.get("eval_parts", [])
+                      if p.get("commit")})
     train_s = sum(p["wall_s"] for p in timing.get("train_parts", []))
     eval_s = sum(p["wall_s"] for p in timing.get("eval_parts", []))
     overlap_s = sum(p["wall_s"] for p in timing.get("eval_parts", []) if p.get("what") == BESIDE_TRAINING)
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
         "",
-        f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `scripts/reproduce.py` at commit {rev['commit'][:10]}"
-        f"{' (uncommitted changes)' if rev['dirty'] else ''}.",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `scripts/reproduce.py` at commit {short_revision()}"
+        + (f"; the runs and evaluations were made at commit {', '.join(made_at)}." if made_at else "."),
         "",
         f"- Machine: {_machine(cfg)}, Python {platform.python_version()}; device `{cfg.device}`.",
         f"- Budget: {cfg.budget_env_steps:,} env-steps per training run ({cfg.num_envs} environments), the same for "

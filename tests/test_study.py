@@ -46,3 +46,16 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     side = [p for p in timing["eval_parts"] if p.get("what") == "classical controllers, during training"]
     assert len(side) == 1 and side[0]["evals"] == 2 * 8  # every classical evaluation ran beside the training
     assert "alongside the training" in report and "2 at once" in report
+    commits = {p["commit"] for p in timing["train_parts"] + timing["eval_parts"]}
+    assert len(commits) == 1 and f"made at commit {commits.pop()}" in report  # each part says what code made it
+
+
+def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
+    """A device machine runs a copy of the tree with no .git: the commit comes from NEWTON_SERVO_COMMIT."""
+    from newton_servo import runio  # noqa: PLC0415
+
+    monkeypatch.setattr(runio, "REPO_ROOT", tmp_path)
+    monkeypatch.delenv("NEWTON_SERVO_COMMIT", raising=False)
+    assert runio.git_revision() == {"commit": "unknown", "dirty": False}
+    monkeypatch.setenv("NEWTON_SERVO_COMMIT", "0123456789abcdef")
+    assert runio.short_revision() == "0123456789"
