@@ -121,9 +121,9 @@ def git_revision() -> dict:
     return {"commit": commit, "dirty": bool(run("status", "--porcelain"))}
 
 
-def short_revision(rev: dict | None = None) -> str:
+def short_revision() -> str:
     """'1e81591abc' or '1e81591abc+dirty': the commit for a record a person reads."""
-    rev = rev or git_revision()
+    rev = git_revision()
     return rev["commit"][:10] + ("+dirty" if rev["dirty"] else "")
 
 

@@ -216,9 +216,7 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
         done = [w for w in walls if w is not None]
         if done:
             timing.setdefault("train_parts", []).append(
-                {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "device": cfg.device,
-                 "card": card_name(cfg.device), "jobs": cfg.jobs, "date": time.strftime("%Y-%m-%d %H:%M"),
-                 "commit": short_revision()})
+                {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "jobs": cfg.jobs, **_stamp(cfg)})
     _write_timing(timing_path, timing)
     train_left = sum(w is None for w in walls)
     if not train_left:  # the learned policies can be evaluated only once every run is trained
@@ -236,8 +234,13 @@ def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, 
     wall_s, done, _ = result
     if done:
         timing.setdefault("eval_parts", []).append(
-            {"wall_s": wall_s, "evals": done, "device": cfg.device, "card": card_name(cfg.device),
-             "date": time.strftime("%Y-%m-%d %H:%M"), "commit": short_revision(), **({"what": what} if what else {})})
+            {"wall_s": wall_s, "evals": done, **_stamp(cfg), **({"what": what} if what else {})})
+
+
+def _stamp(cfg: StudyConfig) -> dict:
+    """Where, when and with what code a part of the study ran (for its timing record)."""
+    return {"device": cfg.device, "card": card_name(cfg.device), "date": time.strftime("%Y-%m-%d %H:%M"),
+            "commit": short_revision()}
 
 
 def card_name(device: str) -> str:
