@@ -16,6 +16,9 @@ from newton_servo.config import ConfigError
 from newton_servo.runio import RunError
 from newton_servo.scene import SceneError
 
+EXIT_PARTIAL = 75
+"""Exit status of a job that stopped with work left (EX_TEMPFAIL): the same command (train.py: with --resume)
+continues it."""
 USER_ERRORS = (ConfigError, SceneError, RunError, FileNotFoundError, PermissionError, IsADirectoryError)
 
 

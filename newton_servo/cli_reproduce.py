@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-from newton_servo.cli import ArgumentParser, positive_float, positive_int, run_main
+from newton_servo.cli import EXIT_PARTIAL, ArgumentParser, positive_float, positive_int, run_main
 
 CPU_BUDGET = 4_000_000
 """Env-steps per training run on a CPU: the committed study (35 runs in 68 min on 2 cores)."""
 GPU_BUDGET = 40_000_000
 """Env-steps per training run on a GPU: the GPU main job's budget (about 21 s of training on an H100)."""
-EXIT_PARTIAL = 75
-"""Exit status when --stop-after ended the call with work left (EX_TEMPFAIL: run it again to continue)."""
 
 
 def main(argv: list[str]) -> int:

@@ -12,7 +12,7 @@ import pathlib
 import signal
 
 from newton_servo.cli import (
-    ArgumentParser, existing_file, non_negative_int, parse_overrides, positive_int, run_main,
+    EXIT_PARTIAL, ArgumentParser, existing_file, non_negative_int, parse_overrides, positive_int, run_main,
 )
 from newton_servo.config import ConfigError, apply_overrides
 
@@ -34,7 +34,8 @@ def build_parser() -> ArgumentParser:
                         "sets the iterations")
     p.add_argument("--iterations", type=positive_int, help="PPO iterations (overrides --budget)")
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
+    p.add_argument("--device", help="auto (default), cpu, cuda or cuda:N; with --resume, the device to go on on "
+                                    "(default: the run's own)")
     p.add_argument("--perception", choices=["rasterised", "raytraced"], default="rasterised")
     p.add_argument("--scene", type=existing_file, help="USD scene (default scenes/servo.usda)")
     p.add_argument("--run-dir", help="run directory (default logs/servo__<curriculum>-<obs>__<seed>__<time>)")
@@ -49,6 +50,18 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--record-every", type=non_negative_int, default=0,
                    help="record one environment's episode to Rerun every K iterations (0: never)")
     return p
+
+
+def resume_device(cfg, asked: str | None) -> str:
+    """The device a resumed run goes on on: `asked`, else its own (the device does not change the experiment)."""
+    from newton_servo.train import resolve_device  # noqa: PLC0415
+
+    try:
+        return resolve_device(asked or cfg.env.device)
+    except ConfigError as exc:
+        if asked:
+            raise
+        raise ConfigError(f"{exc}; the run was trained on {cfg.env.device}: pass --device cpu to go on here") from None
 
 
 def resolve_config(args):
@@ -83,7 +96,7 @@ def resolve_config(args):
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    from newton_servo.train import default_run_dir, load_run_config, train  # noqa: PLC0415
+    from newton_servo.train import default_run_dir, load_run_config, run_finished, train  # noqa: PLC0415
 
     if args.resume:
         if not args.run_dir:
@@ -91,6 +104,7 @@ def main(argv: list[str]) -> int:
         if args.set or args.config:
             raise ConfigError("--resume continues a run with its saved config; drop --set and --config")
         cfg = load_run_config(args.run_dir)
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, device=resume_device(cfg, args.device)))
     else:
         cfg = resolve_config(args)
     run_dir = pathlib.Path(args.run_dir) if args.run_dir else default_run_dir(cfg)
@@ -104,9 +118,12 @@ def main(argv: list[str]) -> int:
         if stop["runner"] is not None:
             stop["runner"].stop_requested = True
 
-    signal.signal(signal.SIGTERM, on_signal)
-    runner = train(cfg, run_dir, resume=args.resume, print_every=args.print_every, quiet=True,
-                   on_runner=lambda r: stop.__setitem__("runner", r), record_every=args.record_every)
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    try:
+        runner = train(cfg, run_dir, resume=args.resume, print_every=args.print_every, quiet=True,
+                       on_runner=lambda r: stop.__setitem__("runner", r), record_every=args.record_every)
+    finally:  # a caller in this process (reproduce.py, one run at a time) gets its own handling back
+        signal.signal(signal.SIGTERM, previous)
     if runner.is_distributed:
         import hashlib  # noqa: PLC0415
 
@@ -118,9 +135,14 @@ def main(argv: list[str]) -> int:
               flush=True)
         if runner.gpu_global_rank != 0:
             return 0
+    if not run_finished(runner):
+        print(f"[newton-servo] stopped at iteration {runner.current_learning_iteration} of {runner.total_iterations} "
+              f"after {runner.train_wall_s:.1f} s; no policy exported; continue with --resume --run-dir {run_dir}",
+              flush=True)
+        return EXIT_PARTIAL
     print(f"[newton-servo] trained in {runner.train_wall_s:.1f} s; policy exported to {run_dir}/policy.onnx",
           flush=True)
-    if args.eval_episodes > 0 and not runner.stop_requested:
+    if args.eval_episodes > 0:
         from newton_servo.agents import PolicyAgent  # noqa: PLC0415
         from newton_servo.evaluate import EvalConfig, evaluate_agent, format_table  # noqa: PLC0415
         from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415

@@ -15,12 +15,16 @@ classical controller's runs are evaluation seeds (SPEC 4).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import pathlib
+import queue
+import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -41,6 +45,10 @@ CONDITIONS: dict[str, ConditionsConfig] = {
 }
 SHIFT_METHODS = ("direct", "visual")
 """Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
+POLICY_EVAL_SEED = 1000
+CLASSICAL_EVAL_SEED = 2000
+"""Evaluation seeds, apart from training's (0-4) and from the classical gains' tuning episodes (reset seeds below
+100,003): an evaluation from seed s resets its run r with seed 100,003 (s + r)."""
 BESIDE_TRAINING = "classical controllers, during training"
 """The label of the evaluation part that runs while the training subprocesses do."""
 
@@ -73,7 +81,50 @@ def training_jobs(cfg: StudyConfig) -> list[tuple[str, str, int]]:
 
 
 def run_done(run_dir: pathlib.Path) -> bool:
-    return (run_dir / "policy.onnx").is_file() and (run_dir / "curves.csv").is_file()
+    """Trained to its total: the exported policy and a checkpoint of the last iteration (a run stopped early
+    keeps checkpoints to resume from, but exports no policy)."""
+    from newton_servo.runio import RunError, list_checkpoints  # noqa: PLC0415
+    from newton_servo.train import load_run_config  # noqa: PLC0415
+
+    if not ((run_dir / "policy.onnx").is_file() and (run_dir / "curves.csv").is_file()):
+        return False
+    try:
+        total = load_run_config(run_dir).total_iterations
+    except RunError:
+        return False
+    ckpts = list_checkpoints(run_dir)
+    return bool(ckpts) and ckpts[0][0] >= total
+
+
+def check_run_settings(cfg: StudyConfig, run_dir: pathlib.Path) -> None:
+    """Refuse to reuse (or go on with) a run trained with other settings than the study's: its results would
+    be reported under the study's budget."""
+    from newton_servo.runio import RunError  # noqa: PLC0415
+    from newton_servo.train import load_run_config  # noqa: PLC0415
+
+    if not (run_dir / "config.json").is_file():
+        return
+    saved = load_run_config(run_dir)
+    have = {"num_envs": saved.env.num_envs, "budget": saved.budget_env_steps, "iterations": saved.iterations}
+    want = {"num_envs": cfg.num_envs, "budget": cfg.budget_env_steps, "iterations": 0}
+    if have != want:
+        raise RunError(f"{run_dir} was trained with {have}, but this study asks for {want}: use another --out, or "
+                       f"the same --budget and --num-envs as before")
+
+
+def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
+    """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
+    from newton_servo.runio import RunError  # noqa: PLC0415
+
+    try:
+        ev = json.loads(path.read_text())["config"]["eval"]
+        have = {"episodes": ev["episodes"], "runs": ev["runs"], "seed": ev["seed"]}
+    except (ValueError, KeyError, TypeError):
+        raise RunError(f"{path} is not an evaluation result; delete it to evaluate again") from None
+    want = {"episodes": cfg.episodes, "runs": want_runs, "seed": want_seed}
+    if have != want:
+        raise RunError(f"{path} was evaluated with {have}, but this study asks for {want}: use another --out, or "
+                       f"the same --episodes and --seeds as before")
 
 
 def _log(msg: str) -> None:
@@ -87,36 +138,65 @@ def job_device(cfg: StudyConfig, index: int) -> str:
     return cfg.device
 
 
+@dataclasses.dataclass
+class Deadline:
+    """When to start no more work: at `at` (time.time()), or once `stop` is set (by SIGTERM, or by a run that came
+    back unfinished)."""
+
+    at: float = float("inf")
+    stop: threading.Event = dataclasses.field(default_factory=threading.Event)
+
+    def passed(self) -> bool:
+        return self.stop.is_set() or time.time() >= self.at
+
+
 def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool, device: str | None = None,
-              deadline: float = float("inf")) -> float | None:
-    """Train one run to its budget; its wall-clock [s], or None where `deadline` (time.time()) had passed."""
+              deadline: Deadline | None = None, procs: set | None = None) -> float | None:
+    """Train one run to its budget; its wall-clock [s], or None where it was not started (`deadline` passed) or
+    did not finish (stopped by a signal; it goes on from its checkpoint next time). Subprocesses (several
+    runs at once) are kept in `procs` while they run, for the study to forward a SIGTERM to."""
+    from newton_servo.cli import EXIT_PARTIAL  # noqa: PLC0415
+
+    deadline = deadline or Deadline()
     run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)
+    check_run_settings(cfg, run_dir)
     if run_done(run_dir):
         return 0.0
-    if time.time() >= deadline:
+    if deadline.passed():
         return None
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--curriculum", curriculum, "--obs", obs,
-           "--seed", str(seed), "--device", device or cfg.device, "--num-envs", str(cfg.num_envs), "--budget",
-           str(cfg.budget_env_steps), "--run-dir", str(run_dir), "--eval-episodes", "0", "--print-every", "25"]
-    if (run_dir / "config.json").is_file():
-        cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "--run-dir", str(run_dir), "--resume",
-               "--eval-episodes", "0", "--print-every", "25"]
+    device = device or cfg.device
+    tail = ["--device", device, "--run-dir", str(run_dir), "--eval-episodes", "0", "--print-every", "25"]
+    if (run_dir / "config.json").is_file():  # a run stopped or killed before: go on from its last checkpoint
+        args = ["--resume", *tail]
+    else:
+        args = ["--curriculum", curriculum, "--obs", obs, "--seed", str(seed), "--num-envs", str(cfg.num_envs),
+                "--budget", str(cfg.budget_env_steps), *tail]
     t0 = time.time()
     log = run_dir.parent / f"{run_dir.name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    if cfg.jobs == 1:  # one at a time: in this process, with its output in the run's log
-        import contextlib  # noqa: PLC0415
-
+    if cfg.jobs == 1:  # one at a time: in this process (SIGTERM stops the run), with its output in the run's log
         from newton_servo.cli_train import main as train_main  # noqa: PLC0415
 
         with open(log, "a") as f, contextlib.redirect_stdout(f):
-            train_main(cmd[2:])
+            code = train_main(args)
     else:  # several at once (on one GPU): one process each
         with open(log, "a") as f:
-            r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
-                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        if r.returncode != 0:
-            raise RuntimeError(f"training {run_dir.name} failed (exit {r.returncode}); see {log}")
+            proc = subprocess.Popen([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *args], stdout=f,
+                                    stderr=subprocess.STDOUT, cwd=REPO_ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            if procs is not None:
+                procs.add(proc)
+            try:
+                code = proc.wait()
+            finally:
+                if procs is not None:
+                    procs.discard(proc)
+        if code not in (0, EXIT_PARTIAL):
+            raise RuntimeError(f"training {run_dir.name} failed (exit {code}); see {log}")
+    if not run_done(run_dir):
+        deadline.stop.set()  # stopped by a signal: start nothing more
+        if not quiet:
+            _log(f"{run_dir.name} stopped before its end (exit {code}); the next call goes on from its checkpoint")
+        return None
     wall = time.time() - t0
     if not quiet:
         _log(f"trained {run_dir.name} in {wall:.0f} s")
@@ -138,10 +218,10 @@ def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
     return pathlib.Path(cfg.out) / "evals" / f"{agent}__{cond}.json"
 
 
-def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = float("inf"),
+def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | None = None,
                     classical_only: bool = False) -> tuple[float, int, int]:
     """Every evaluation not yet on disk (of the classical controllers only, with `classical_only`), none
-    started after `deadline`; one environment per observation variant is reused across agents.
+    started once `deadline` has passed; one environment per observation variant is reused across agents.
     Returns (wall-clock [s], evaluations done, evaluations left)."""
     from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
@@ -149,16 +229,22 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = flo
     from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
 
     t0 = time.time()
-    todo = [(a, c) for a, c in eval_jobs(cfg)
-            if not eval_path(cfg, a, c).is_file() and (a in CLASSICAL or not classical_only)]
+    todo = []
+    for a, c in eval_jobs(cfg):
+        if a in CLASSICAL or not classical_only:
+            if eval_path(cfg, a, c).is_file():
+                check_eval_settings(cfg, eval_path(cfg, a, c), *eval_runs_and_seed(cfg, a in CLASSICAL))
+            else:
+                todo.append((a, c))
     envs: dict = {}
+    deadline = deadline or Deadline()
     for i, (agent, cond) in enumerate(todo):
-        if time.time() >= deadline:
+        if deadline.passed():
             return time.time() - t0, i, len(todo) - i
         classical = agent in CLASSICAL
         obs = "full" if classical else agent.split("-")[1]
-        ecfg = EvalConfig(episodes=cfg.episodes, runs=cfg.seeds if classical else 1,
-                          seed=0 if classical else 1000, conditions=CONDITIONS[cond])
+        runs, seed = eval_runs_and_seed(cfg, classical)
+        ecfg = EvalConfig(episodes=cfg.episodes, runs=runs, seed=seed, conditions=CONDITIONS[cond])
         env_cfg = EnvConfig(device=cfg.device, obs=obs)
         if classical:
             make = lambda env, k=agent: make_classical(k, env)  # noqa: E731
@@ -178,6 +264,12 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: float = flo
     return time.time() - t0, len(todo), 0
 
 
+def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
+    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over one
+    run from POLICY_EVAL_SEED (its runs are its training seeds)."""
+    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (1, POLICY_EVAL_SEED)
+
+
 def _eval_env(env_cfg, ecfg):
     """A ServoEnv of the evaluation's batch size (evaluate_agent sets its task and conditions)."""
     from newton_servo.config import TaskParams  # noqa: PLC0415
@@ -191,7 +283,8 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     """Train what is missing, evaluate what is missing, then write the tables, figure and report.
 
     With `cfg.stop_after_s`, stops starting work at that time and returns {"left": {...}} without the
-    outputs, which need every run; the same call again continues where this one stopped."""
+    outputs, which need every run; the same call again continues where this one stopped. SIGTERM does the
+    same at once: the runs in progress save a checkpoint and stop, and are continued by the next call."""
     from newton_servo.study_report import write_outputs  # noqa: PLC0415
 
     out = pathlib.Path(cfg.out)
@@ -199,34 +292,90 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     timing_path = out / "timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
     t0 = time.time()
-    deadline = t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf")
-    jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
-    _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
-         f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
-    walls: list[float | None] = []
-    if jobs:
-        if cfg.jobs == 1:
-            walls = [train_one(cfg, *j, quiet, deadline=deadline) for j in jobs]
-        else:  # training runs in subprocesses; meanwhile this process evaluates the classical controllers
-            with ThreadPoolExecutor(max_workers=cfg.jobs + 1) as pool:
-                side = pool.submit(run_evaluations, cfg, quiet, deadline, True)
-                walls = list(pool.map(lambda ij: train_one(cfg, *ij[1], quiet, job_device(cfg, ij[0]), deadline),
-                                      enumerate(jobs)))
-                _record_eval_part(timing, cfg, side.result(), BESIDE_TRAINING)
-        done = [w for w in walls if w is not None]
-        if done:
-            timing.setdefault("train_parts", []).append(
-                {"runs": len(done), "wall_s": time.time() - t0, "per_run_s": done, "jobs": cfg.jobs, **_stamp(cfg)})
-    _write_timing(timing_path, timing)
-    train_left = sum(w is None for w in walls)
-    if not train_left:  # the learned policies can be evaluated only once every run is trained
-        _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
+    deadline = Deadline(t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf"))
+    procs: set = set()
+    with _stop_on_sigterm(deadline, procs):
+        jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
+        _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
+             f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
+        train_left = _train_all(cfg, jobs, quiet, deadline, procs, timing, timing_path) if jobs else 0
+        if not train_left:  # the learned policies can be evaluated only once every run is trained
+            _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
         _write_timing(timing_path, timing)
     left = {"train": train_left, "eval": sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))}
     if left["train"] or left["eval"]:
-        _log(f"stopped at the time limit: {left['train']} training runs and {left['eval']} evaluations left")
+        why = "on SIGTERM" if deadline.stop.is_set() else "at the time limit"
+        _log(f"stopped {why}: {left['train']} training runs and {left['eval']} evaluations left")
         return {"left": left}
     return write_outputs(cfg, timing)
+
+
+def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, procs: set, timing: dict,
+               timing_path: pathlib.Path) -> int:
+    """Train `jobs`, `cfg.jobs` at once (in subprocesses when more than one, each on a free GPU slot, while this
+    process evaluates the classical controllers), adding each finished run to this call's part of the timing
+    record as it finishes. Returns the number of runs left (not started or not finished)."""
+    t0 = time.time()
+    part = {"runs": 0, "wall_s": 0.0, "per_run_s": [], "jobs": cfg.jobs, **_stamp(cfg)}
+    lock = threading.Lock()
+
+    def finished(wall: float) -> None:
+        with lock:
+            if not part["runs"]:
+                timing.setdefault("train_parts", []).append(part)
+            part["runs"] += 1
+            part["per_run_s"].append(wall)
+            part["wall_s"] = time.time() - t0
+            _write_timing(timing_path, timing)
+
+    if cfg.jobs == 1:
+        walls = []
+        for j in jobs:
+            walls.append(train_one(cfg, *j, quiet, deadline=deadline))
+            if walls[-1] is not None:
+                finished(walls[-1])
+        return sum(w is None for w in walls)
+    slots: queue.Queue = queue.Queue()
+    for i in range(cfg.jobs):
+        slots.put(job_device(cfg, i))
+
+    def train_in_slot(job) -> float | None:
+        device = slots.get()
+        try:
+            wall = train_one(cfg, *job, quiet, device, deadline, procs)
+        finally:
+            slots.put(device)
+        if wall is not None:
+            finished(wall)
+        return wall
+
+    with ThreadPoolExecutor(max_workers=1) as side_pool, ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
+        side = side_pool.submit(run_evaluations, cfg, quiet, deadline, True)
+        walls = list(pool.map(train_in_slot, jobs))
+        with lock:
+            _record_eval_part(timing, cfg, side.result(), BESIDE_TRAINING)
+            _write_timing(timing_path, timing)
+    return sum(w is None for w in walls)
+
+
+@contextlib.contextmanager
+def _stop_on_sigterm(deadline: Deadline, procs: set):
+    """While the study runs: SIGTERM starts nothing more and passes the signal on to the training subprocesses
+    (which save a checkpoint and stop). Outside the main thread (no signals there), a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum, frame):
+        deadline.stop.set()
+        for proc in list(procs):
+            proc.send_signal(signal.SIGTERM)
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int], what: str = "") -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import pathlib
@@ -30,6 +31,8 @@ PAPER = {  # SPEC 8, for side-by-side comparison only
     "intrinsics": "|dR| <= 1.2% and |dSuccess| <= 0.018 for every method",
 }
 ALPHA = 0.05
+LOOSE_INTRINSICS = (5.0, 0.05)
+"""Looser bounds on the largest |dR| [%] and |dSuccess| under a focal-length change, for 'holds loosely'."""
 
 
 def run_values(cfg: StudyConfig, agent: str, cond: str, metric: str) -> np.ndarray:
@@ -45,18 +48,44 @@ def run_values(cfg: StudyConfig, agent: str, cond: str, metric: str) -> np.ndarr
     return np.array(vals, dtype=np.float64)
 
 
-def ms(x: np.ndarray, digits: int) -> str:
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return "n/a"
-    sd = x.std(ddof=1) if x.size > 1 else 0.0
-    return f"{x.mean():.{digits}f} +- {sd:.{digits}f}"
+@dataclasses.dataclass(frozen=True)
+class Stat:
+    """Mean and std over runs (non-finite values dropped), as Markdown text ('90.59 +- 3.48') and as two numeric
+    CSV columns."""
+
+    mean: float
+    std: float
+    digits: int
+    fmt: str = "{m:.{d}f} +- {s:.{d}f}"
+
+    @classmethod
+    def of(cls, x: np.ndarray, digits: int, fmt: str = "{m:.{d}f} +- {s:.{d}f}") -> Stat:
+        x = np.asarray(x, dtype=np.float64)
+        x = x[np.isfinite(x)]
+        if x.size == 0:
+            return cls(float("nan"), float("nan"), digits, fmt)
+        return cls(float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0, digits, fmt)
+
+    def __str__(self) -> str:
+        return "n/a" if self.mean != self.mean else self.fmt.format(m=self.mean, s=self.std, d=self.digits)
 
 
-def pct(x: np.ndarray) -> str:
-    x = x[np.isfinite(x)]
-    sd = x.std(ddof=1) if x.size > 1 else 0.0
-    return f"{x.mean():+.2f}% +- {sd:.2f}"
+def ms(x: np.ndarray, digits: int) -> Stat:
+    return Stat.of(x, digits)
+
+
+def survival_pct(x: np.ndarray) -> Stat:
+    """A survival fraction as percent."""
+    return Stat.of(100 * np.asarray(x, dtype=np.float64), 1, "{m:.{d}f} +- {s:.{d}f} %")
+
+
+def pct(x: np.ndarray) -> Stat:
+    """A relative change [%] with its sign."""
+    return Stat.of(x, 2, "{m:+.{d}f}% +- {s:.{d}f}")
+
+
+def signed(x: np.ndarray, digits: int) -> Stat:
+    return Stat.of(x, digits, "{m:+.{d}f} +- {s:.{d}f}")
 
 
 def delta_pct(cfg, agent, cond, base="static", metric="reward") -> np.ndarray:
@@ -66,22 +95,41 @@ def delta_pct(cfg, agent, cond, base="static", metric="reward") -> np.ndarray:
 
 
 def welch(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sided p-value of Welch's t-test (1.0 when either sample has no spread and equal means)."""
+    """Two-sided p-value of Welch's t-test over the finite values; NaN (no verdict) with fewer than two on
+    either side; 1.0 when neither side has spread and the means are equal, 0.0 when they differ."""
     from scipy import stats  # noqa: PLC0415
 
+    a, b = (np.asarray(x, dtype=np.float64) for x in (a, b))
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size < 2 or b.size < 2:
+        return float("nan")
     if np.allclose(a.std(), 0) and np.allclose(b.std(), 0):
         return 1.0 if np.isclose(a.mean(), b.mean()) else 0.0
     return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
-def table(header: list[str], rows: list[list[str]]) -> tuple[str, str]:
-    md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    md += ["| " + " | ".join(r) + " |" for r in rows]
+def md_cell(value) -> str:
+    """A Markdown table cell: '|' inside it escaped, so that it stays one cell."""
+    return str(value).replace("|", "\\|")
+
+
+def table(header: list[str], rows: list[list]) -> tuple[str, str]:
+    """Markdown and CSV of one table; a Stat cell is one Markdown cell but two CSV columns (mean, std)."""
+    md = ["| " + " | ".join(md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    md += ["| " + " | ".join(md_cell(c) for c in r) + " |" for r in rows]
+    csv_header = []
+    for i, h in enumerate(header):
+        csv_header += [f"{h} mean", f"{h} std"] if rows and isinstance(rows[0][i], Stat) else [h]
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(header)
-    w.writerows(rows)
+    w.writerow(csv_header)
+    for r in rows:
+        w.writerow([x for c in r for x in ((_num(c.mean), _num(c.std)) if isinstance(c, Stat) else (c,))])
     return "\n".join(md), buf.getvalue()
+
+
+def _num(x: float) -> str:
+    return "" if x != x else repr(float(x))
 
 
 def build_tables(cfg: StudyConfig) -> dict[str, tuple[str, str]]:
@@ -101,20 +149,20 @@ def build_tables(cfg: StudyConfig) -> dict[str, tuple[str, str]]:
         name, dim = ABL_NAMES[o]
         v = lambda m, o=o: run_values(cfg, f"direct:{o}", "static", m)  # noqa: E731
         rows.append([name, str(dim), ms(v("reward"), 2), ms(v("center_error"), 4), ms(v("depth_error"), 4),
-                     ms(v("success"), 4), ms(100 * v("survival"), 1) + " %"])
+                     ms(v("success"), 4), survival_pct(v("survival"))])
     t["table2_ablation"] = table(["observation", "dim", "reward", "centre error", "depth error [m]", "success",
                                   "survival"], rows)
     rows = []
     for a in ("direct", "visual", "classical2d", "classical3d"):
         r = lambda cond, a=a: run_values(cfg, a, cond, "reward")  # noqa: E731
         rows.append([NAMES[a], ms(r("static"), 2), ms(r("lateral"), 2), ms(r("helix"), 2), pct(delta_pct(cfg, a, "helix")),
-                     ms(run_values(cfg, a, "helix", "success"), 4), ms(100 * run_values(cfg, a, "helix", "survival"), 1) + " %"])
+                     ms(run_values(cfg, a, "helix", "success"), 4), survival_pct(run_values(cfg, a, "helix", "survival"))])
     t["table3_motion"] = table(["method", "static R", "lateral R", "helix R", "dR_H", "helix success",
                                 "helix survival"], rows)
     rows = []
     for a in ("direct", "visual", "classical2d", "classical3d"):
         rows.append([NAMES[a], pct(delta_pct(cfg, a, "action")), pct(delta_pct(cfg, a, "visual")),
-                     pct(delta_pct(cfg, a, "dropout")), ms(100 * run_values(cfg, a, "visual", "survival"), 1) + " %"])
+                     pct(delta_pct(cfg, a, "dropout")), survival_pct(run_values(cfg, a, "visual", "survival"))])
     t["table4_robustness"] = table(["method (dR vs clean)", "action noise 0.2", "visual noise 0.2", "dropout 0.2",
                                     "survival under visual noise"], rows)
     rows = []
@@ -122,7 +170,7 @@ def build_tables(cfg: StudyConfig) -> dict[str, tuple[str, str]]:
         row = [NAMES[a]]
         for f in ("focal0.8", "focal1.2"):
             ds = run_values(cfg, a, f, "success") - run_values(cfg, a, "static", "success")
-            row += [pct(delta_pct(cfg, a, f)), f"{ds.mean():+.4f} +- {ds.std(ddof=1) if ds.size > 1 else 0:.4f}"]
+            row += [pct(delta_pct(cfg, a, f)), signed(ds, 4)]
         rows.append(row)
     t["table5_intrinsics"] = table(["method", "dR (f x0.8)", "dSuccess (f x0.8)", "dR (f x1.2)", "dSuccess (f x1.2)"],
                                    rows)
@@ -161,6 +209,41 @@ def plot_curves(cfg: StudyConfig, path: pathlib.Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+CONVERGED_CHANGE_PCT = 1.0
+"""Direct PPO counts as converged when its training reward changes by less than this [%] from the second-last to
+the last tenth of the iterations (mean over seeds)."""
+
+
+def convergence(cfg: StudyConfig) -> str:
+    """Whether Direct PPO's training reward had stopped rising by the end of the budget, from its curves."""
+    changes = []
+    for s in range(cfg.seeds):
+        rows = read_curves(pathlib.Path(cfg.out) / "runs" / run_name("direct", "full", s))
+        r = np.array([row.get("Episode_Reward/total", np.nan) for row in rows], dtype=np.float64)
+        k = len(r) // 10
+        if k >= 1:
+            last, before = np.nanmean(r[-k:]), np.nanmean(r[-2 * k:-k])
+            changes.append(100.0 * (last - before) / abs(before) if before else np.nan)
+    change = Stat.of(np.array(changes), 2, "{m:+.{d}f}% +- {s:.{d}f}")
+    if change.mean != change.mean:
+        return "not measured (too few training iterations recorded)"
+    if abs(change.mean) < CONVERGED_CHANGE_PCT:
+        state = f"converged by this measure (less than {CONVERGED_CHANGE_PCT:g}%)"
+    elif change.mean > 0:
+        state = "still rising: this budget is below Direct PPO's convergence, and the results are of under-trained policies"
+    else:
+        state = "falling at the end of training"
+    return (f"Direct PPO's training reward changed by {change} (over {len(changes)} seeds) from the second-last to the "
+            f"last tenth of its iterations: {state}")
+
+
+def verdict(holds: bool, *p_values: float) -> str:
+    """'holds' / 'does not hold', or 'inconclusive' where a test had too few finite runs (p is NaN)."""
+    if any(p != p for p in p_values):
+        return "inconclusive (fewer than 2 finite runs)"
+    return "holds" if holds else "does not hold"
+
+
 def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
     """(claim, verdict, evidence) for each of the paper's claims, by Welch's t-test at alpha = 0.05."""
     out = []
@@ -168,26 +251,26 @@ def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
     ps = {c: welch(r[c], r["direct"]) for c in CURRICULA[1:]}
     comparable = all(p >= ALPHA for p in ps.values())
     out.append(("Comparable nominal results across curricula",
-                "holds" if comparable else "does not hold",
+                verdict(comparable, *ps.values()),
                 "; ".join(f"{NAMES[c]} {r[c].mean():.2f} vs Direct {r['direct'].mean():.2f} (p = {p:.3f})"
                           for c, p in ps.items())))
     full_s = run_values(cfg, "direct:full", "static", "survival")
     np_s = run_values(cfg, "direct:no_proprio", "static", "survival")
     p = welch(full_s, np_s)
     out.append(("Proprioception is needed for survival",
-                "holds" if np_s.mean() < full_s.mean() and p < ALPHA else "does not hold",
+                verdict(np_s.mean() < full_s.mean() and p < ALPHA, p),
                 f"survival Full {100 * full_s.mean():.1f}% vs No Proprioception {100 * np_s.mean():.1f}% (p = {p:.3g})"))
     full_c = run_values(cfg, "direct:full", "static", "center_error")
     so_c = run_values(cfg, "direct:state_only", "static", "center_error")
     p = welch(full_c, so_c)
     out.append(("Image cues are needed for centring",
-                "holds" if so_c.mean() > full_c.mean() and p < ALPHA else "does not hold",
+                verdict(so_c.mean() > full_c.mean() and p < ALPHA, p),
                 f"centre error Full {full_c.mean():.4f} vs State Only {so_c.mean():.4f} (p = {p:.3g})"))
     full_r = run_values(cfg, "direct:full", "static", "reward")
     nd_r = run_values(cfg, "direct:no_depth", "static", "reward")
     p = welch(full_r, nd_r)
     out.append(("Depth is not needed in this range (No Depth comparable to or better than Full)",
-                "holds" if nd_r.mean() >= full_r.mean() or p >= ALPHA else "does not hold",
+                verdict(nd_r.mean() >= full_r.mean() or p >= ALPHA, p),
                 f"reward No Depth {nd_r.mean():.2f} vs Full {full_r.mean():.2f} (p = {p:.3g})"))
     best = max(("direct", "visual"), key=lambda a: run_values(cfg, a, "static", "reward").mean())
     c3, lb = run_values(cfg, "classical3d", "static", "reward"), run_values(cfg, best, "static", "reward")
@@ -195,7 +278,7 @@ def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
     cbest, cname = (c3, "Classical 3D") if c3.mean() >= c2.mean() else (c2, "Classical 2D")
     p = welch(cbest, lb)
     out.append(("Classical is best nominally",
-                "holds" if cbest.mean() > lb.mean() and p < ALPHA else "does not hold",
+                verdict(cbest.mean() > lb.mean() and p < ALPHA, p),
                 f"static reward {cname} {cbest.mean():.2f} vs best learned ({NAMES[best]}) {lb.mean():.2f} (p = {p:.3g})"))
     for cond, label in (("helix", "helix motion"), ("visual", "visual noise"), ("action", "action noise")):
         learned = {a: delta_pct(cfg, a, cond) for a in ("direct", "visual")}
@@ -205,7 +288,7 @@ def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
         p = welch(learned[worst_learned], classical[best_classical])
         holds = learned[worst_learned].mean() > classical[best_classical].mean() and p < ALPHA
         out.append((f"Learned policies degrade less than classical under {label}",
-                    "holds" if holds else "does not hold",
+                    verdict(holds, p),
                     "dR " + ", ".join(f"{NAMES[a]} {v.mean():+.2f}%" for a, v in {**learned, **classical}.items())
                     + f"; least robust learned vs most robust classical p = {p:.3g}"))
     worst_r, worst_s = 0.0, 0.0
@@ -214,8 +297,11 @@ def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
             worst_r = max(worst_r, abs(delta_pct(cfg, a, f).mean()))
             ds = run_values(cfg, a, f, "success") - run_values(cfg, a, "static", "success")
             worst_s = max(worst_s, abs(ds.mean()))
-    out.append(("Camera intrinsics barely matter (paper: |dR| <= 1.2%, |dSuccess| <= 0.018)",
-                "holds" if worst_r <= 1.2 and worst_s <= 0.018 else ("holds loosely" if worst_r <= 5.0 else "does not hold"),
+    strict = worst_r <= 1.2 and worst_s <= 0.018
+    loose = worst_r <= LOOSE_INTRINSICS[0] and worst_s <= LOOSE_INTRINSICS[1]
+    out.append(("Camera intrinsics barely matter (paper: |dR| <= 1.2%, |dSuccess| <= 0.018; loosely: "
+                f"|dR| <= {LOOSE_INTRINSICS[0]:g}%, |dSuccess| <= {LOOSE_INTRINSICS[1]:g})",
+                "holds" if strict else ("holds loosely" if loose else "does not hold"),
                 f"largest |dR| {worst_r:.2f}%, largest |dSuccess| {worst_s:.4f} over both scales and all four methods"))
     return out
 
@@ -276,6 +362,7 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         f"- Wall-clock: training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min"
         f"{' (%.1f min of it alongside the training)' % (overlap_s / 60) if overlap_s else ''}, "
         f"{(train_s + eval_s - overlap_s) / 60:.1f} min in all. Parts: " + _parts(timing) + ".",
+        "- Convergence (SPEC 5 asks for the smallest budget at which Direct PPO converges): " + convergence(cfg) + ".",
         "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). 'Comparable' "
         f"means Welch's t-test over runs finds no difference at alpha = {ALPHA}; 'better' / 'less' means a difference "
         f"in that direction with p < {ALPHA}. With {cfg.seeds} runs per method the test has little power: read "
@@ -311,7 +398,7 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         "| claim | verdict | numbers |",
         "|---|---|---|",
     ]
-    lines += [f"| {c} | {v} | {e} |" for c, v, e in verdicts]
+    lines += [f"| {md_cell(c)} | {md_cell(v)} | {md_cell(e)} |" for c, v, e in verdicts]
     lines.append("")
     return "\n".join(lines)
 

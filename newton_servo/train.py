@@ -141,7 +141,8 @@ def seed_everything(seed: int) -> None:
 
 def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1, quiet: bool = False,
           on_runner=None, record_every: int = 0):
-    """Train into `run_dir` (a new one, or an existing one with `resume`) and export the final policy.
+    """Train into `run_dir` (a new one, or an existing one with `resume`) and export the final policy (only once
+    trained to the end: a run stopped early by `stop_requested` has its last checkpoint, for `resume`).
 
     `on_runner(runner)` is called once the runner exists (to hook signals); with `record_every` > 0,
     one environment's episode is recorded to Rerun every that many iterations. Returns the runner:
@@ -152,10 +153,11 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1,
 
     run_dir = pathlib.Path(run_dir)
     world, rank, _ = dist_info()
-    if resume:
+    if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
         saved = load_run_config(run_dir)
+        saved = dataclasses.replace(saved, env=dataclasses.replace(saved.env, device=cfg.env.device))
         if to_dict(saved) != to_dict(cfg):
-            cfg = saved  # the saved config wins: a resumed run continues the same experiment
+            cfg = saved
     elif rank == 0 and ((run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt"))):
         raise RunError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir")
     seed = rank_seed(cfg.seed, rank)
@@ -198,9 +200,14 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1,
     if runner.current_learning_iteration < cfg.total_iterations:
         runner.learn()
     runner.train_wall_s = time.time() - t0
-    if rank == 0:
+    if rank == 0 and run_finished(runner):  # a run stopped early keeps its checkpoint, to be resumed, and no policy
         export_policy(runner, run_dir)
     return runner
+
+
+def run_finished(runner) -> bool:
+    """Whether the runner trained to its total (not stopped early by a signal)."""
+    return runner.current_learning_iteration >= runner.total_iterations
 
 
 def rank_seed(seed: int, rank: int) -> int:

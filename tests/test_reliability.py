@@ -101,3 +101,33 @@ def test_sigkill_mid_training_then_resume(tmp_path, repo_root):
     curves = (run / "curves.csv").read_text().splitlines()
     assert len(curves) == 41  # header + one row per iteration, none twice
     assert json.loads((run / "config.json").read_text())["train"]["iterations"] == 40
+
+
+def test_sigterm_stops_training_then_resume_on_another_device(tmp_path, repo_root):
+    """SIGTERM: the run saves, exports no policy and exits 75; --resume --device goes on elsewhere to the end."""
+    run = tmp_path / "run"
+    cmd = [sys.executable, "scripts/train.py", "--num-envs", "16", "--iterations", "200", "--save-interval", "50",
+           "--run-dir", str(run), "--eval-episodes", "0", "--print-every", "1", "--set", "ppo.num_steps_per_env=4",
+           "--device", "cpu"]
+    proc = subprocess.Popen(cmd, cwd=repo_root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for line in proc.stdout:
+        if line.startswith("it ") and int(line.split()[1].split("/")[0]) >= 3:
+            break
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.stdout.read()
+    assert proc.wait(timeout=120) == 75, rest
+    assert "stopped at iteration" in rest and "no policy exported" in rest
+    saved = max(int(p.stem.split("_")[1]) for p in run.glob("model_*.pt"))
+    assert 3 <= saved < 200 and not (run / "policy.onnx").exists()
+    config = json.loads((run / "config.json").read_text())
+    config["train"]["env"]["device"] = "cuda:7"  # as if trained on a GPU this machine lacks
+    (run / "config.json").write_text(json.dumps(config))
+    resume = [sys.executable, "scripts/train.py", "--run-dir", str(run), "--resume", "--eval-episodes", "0"]
+    if not torch.cuda.is_available():
+        r = subprocess.run(resume, cwd=repo_root, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 2 and "trained on cuda:7: pass --device cpu" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "scripts/train.py", "--run-dir", str(run), "--resume", "--device", "cpu",
+                        "--eval-episodes", "0", "--print-every", "50"], cwd=repo_root, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"iteration {saved}" in r.stdout and (run / "model_200.pt").is_file() and (run / "policy.onnx").is_file()

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
-from newton_servo.study import StudyConfig, eval_jobs, run_done, run_evaluations
+import pytest
+
+from newton_servo.study import Deadline, StudyConfig, eval_jobs, run_done, run_evaluations
 
 
 def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
@@ -14,7 +17,7 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "2", "--budget", "768", "--num-envs", "32",
            "--episodes", "4", "--device", "cpu", "--out", str(out)]
     cfg = StudyConfig(out=str(out), seeds=2, episodes=4)
-    assert run_evaluations(cfg, quiet=True, deadline=0.0)[1:] == (0, len(eval_jobs(cfg)))  # none started late
+    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0))[1:] == (0, len(eval_jobs(cfg)))  # none started late
     part = subprocess.run(cmd + ["--stop-after", "0.001"], cwd=repo_root, capture_output=True, text=True, timeout=600)
     assert part.returncode == 75, part.stdout[-2000:] + part.stderr[-2000:]  # stopped with work left
     assert "run the same command again to continue" in part.stdout and not (out / "REPORT.md").exists()
@@ -59,3 +62,76 @@ def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
     assert runio.git_revision() == {"commit": "unknown", "dirty": False}
     monkeypatch.setenv("NEWTON_SERVO_COMMIT", "0123456789abcdef")
     assert runio.short_revision() == "0123456789"
+
+
+def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path):
+    from newton_servo.runio import RunError, atomic_write_json
+    from newton_servo.study import check_run_settings
+    from newton_servo.train import TrainConfig, train
+    from newton_servo.config import apply_overrides
+
+    run = tmp_path / "runs" / "direct-full-s0"
+    train(apply_overrides(TrainConfig(), {"env.num_envs": 16, "budget_env_steps": 384, "ppo.num_steps_per_env": 8}),
+          run, quiet=True)
+    assert run_done(run)
+    check_run_settings(StudyConfig(out=str(tmp_path), num_envs=16, budget_env_steps=384), run)  # the same: reused
+    with pytest.raises(RunError, match="was trained with"):
+        check_run_settings(StudyConfig(out=str(tmp_path), num_envs=16, budget_env_steps=768), run)
+    cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=8)
+    atomic_write_json(tmp_path / "evals" / "classical2d__static.json",
+                      {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000}}, "metrics": {}})
+    with pytest.raises(RunError, match="was evaluated with"):
+        run_evaluations(cfg, quiet=True, classical_only=True)
+
+
+def test_sigterm_stops_the_study_and_reaches_its_training_processes():
+    import os
+    import signal
+
+    from newton_servo.study import _stop_on_sigterm
+
+    class Proc:
+        signals: list = []
+
+        def send_signal(self, sig):
+            self.signals.append(sig)
+
+    deadline, procs = Deadline(), {Proc()}
+    before = signal.getsignal(signal.SIGTERM)
+    with _stop_on_sigterm(deadline, procs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.1)
+    assert deadline.passed() and Proc.signals == [signal.SIGTERM]
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is the caller's again
+
+
+def test_welch_and_the_verdict_rules():
+    import numpy as np
+    from scipy import stats
+
+    from newton_servo.study_report import verdict, welch
+
+    a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 4.0, 6.0, 9.0])
+    assert welch(a, b) == pytest.approx(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    assert welch(np.array([1.0, np.nan, 2.0, 3.0, 4.0]), b) == pytest.approx(welch(a, b))  # non-finite runs dropped
+    assert np.isnan(welch(np.array([1.0]), b)) and np.isnan(welch(np.array([1.0, np.nan]), b))  # one run: no test
+    assert welch(np.ones(3), np.zeros(3)) == 0.0 and welch(np.ones(3), np.ones(3)) == 1.0
+    assert verdict(True, 0.01) == "holds" and verdict(False, 0.5) == "does not hold"
+    assert verdict(True, 0.01, float("nan")).startswith("inconclusive")
+
+
+def test_tables_escape_pipes_and_write_numeric_csv():
+    import csv
+    import io
+
+    import numpy as np
+
+    from newton_servo.study_report import Stat, pct, table
+
+    md, text = table(["method", "|dR|", "reward"], [["A|B", pct(np.array([1.0, 3.0])), Stat.of(np.array([2.0]), 2)]])
+    header, row = md.splitlines()[0], md.splitlines()[2]
+    assert header.count("|") - header.count("\\|") == 4 and row.count("|") - row.count("\\|") == 4  # 3 cells each
+    assert "+2.00% +- 1.41" in row and "2.00 +- 0.00" in row
+    rows = list(csv.reader(io.StringIO(text)))
+    assert rows[0] == ["method", "|dR| mean", "|dR| std", "reward mean", "reward std"]
+    assert rows[1][0] == "A|B" and [float(x) for x in rows[1][1:]] == pytest.approx([2.0, np.sqrt(2), 2.0, 0.0])

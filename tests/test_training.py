@@ -8,6 +8,7 @@ import torch
 
 from newton_servo.config import TaskParams, apply_overrides
 from newton_servo.curriculum import CurriculumConfig, progress, task_params
+from newton_servo.study import run_done
 from newton_servo.train import TrainConfig, train
 
 
@@ -85,8 +86,11 @@ def test_resume_continues_iteration_and_progress(tmp_path):
     cfg = tiny(**{"iterations": 4, "curriculum.kind": "visual", "curriculum.ramp_fraction": 1.0})
     first = train(apply_overrides(cfg, {"iterations": 4}), run, quiet=True, on_runner=_stop_after(2))
     assert first.current_learning_iteration == 2
+    assert not (run / "policy.onnx").exists()  # a run stopped early exports nothing a study would take as final
+    assert not run_done(run)
     resumed = train(cfg, run, resume=True, quiet=True)
     assert resumed.current_learning_iteration == 4
+    assert (run / "policy.onnx").is_file() and run_done(run)
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3, 4]
     assert [r["progress"] for r in resumed.history] == pytest.approx([0.0, 0.25, 0.5, 0.75])
 
