@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import pathlib
 import re
+import socket
 import subprocess
 import tempfile
 
@@ -18,6 +20,48 @@ from newton_servo.config import REPO_ROOT
 
 class RunError(RuntimeError):
     """A run directory or checkpoint problem; the message says what and where."""
+
+
+@contextlib.contextmanager
+def run_lock(run_dir):
+    """Hold `run_dir/.lock` (host and pid) while this process trains the run, so that a second process (another
+    study on the same --out, a second --resume) refuses it instead of writing the same checkpoints. A lock left
+    by a process of this host that is gone is taken over; a folder this made for the lock goes again if empty."""
+    run_dir = pathlib.Path(run_dir)
+    made = not run_dir.exists()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path, me = run_dir / ".lock", f"{socket.gethostname()} {os.getpid()}"
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            break
+        except FileExistsError:
+            host, _, pid = path.read_text().partition(" ")
+            if host == socket.gethostname() and pid.strip().isdigit() and not _alive(int(pid)):
+                path.unlink(missing_ok=True)  # its process is gone
+                continue
+            raise RunError(f"{run_dir} is being trained by process {pid.strip() or '?'} on {host or '?'} "
+                           f"(its {path.name}); wait for it, or delete the file if that process is gone") from None
+    else:
+        raise RunError(f"could not take the lock {path}")
+    with os.fdopen(fd, "w") as f:
+        f.write(me)
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+        if made and not any(run_dir.iterdir()):
+            run_dir.rmdir()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

@@ -8,6 +8,7 @@ iteration), the checkpoints `model_<iteration>.pt` (atomic), and at the end the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import math
@@ -22,7 +23,9 @@ import torch
 
 from newton_servo.config import REPO_ROOT, ConfigError, EnvConfig, from_dict, to_dict
 from newton_servo.curriculum import CurriculumConfig
-from newton_servo.runio import RunError, atomic_export, atomic_write_json, git_revision, latest_good_checkpoint, read_curves
+from newton_servo.runio import (
+    RunError, atomic_export, atomic_write_json, git_revision, latest_good_checkpoint, read_curves, run_lock,
+)
 
 
 @dataclass(frozen=True)
@@ -148,10 +151,18 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1,
     one environment's episode is recorded to Rerun every that many iterations. Returns the runner:
     its `history` holds one row per iteration and `train_wall_s` the training time.
     """
+    from newton_servo.runner import dist_info  # noqa: PLC0415
+
+    _, rank, _ = dist_info()
+    with run_lock(run_dir) if rank == 0 else contextlib.nullcontext():  # one process trains a run at a time
+        return _train(cfg, pathlib.Path(run_dir), resume, print_every, quiet, on_runner, record_every)
+
+
+def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: int, quiet: bool, on_runner,
+           record_every: int):
     from newton_servo.env import ServoEnv  # noqa: PLC0415
     from newton_servo.runner import ServoRunner, dist_info  # noqa: PLC0415
 
-    run_dir = pathlib.Path(run_dir)
     world, rank, _ = dist_info()
     if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
         saved = load_run_config(run_dir)

@@ -131,3 +131,26 @@ def test_sigterm_stops_training_then_resume_on_another_device(tmp_path, repo_roo
                        timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"iteration {saved}" in r.stdout and (run / "model_200.pt").is_file() and (run / "policy.onnx").is_file()
+
+
+def test_a_run_is_trained_by_one_process_at_a_time(tmp_path):
+    import socket
+
+    import pytest
+
+    from newton_servo.config import apply_overrides
+    from newton_servo.runio import RunError
+    from newton_servo.train import TrainConfig, train
+
+    cfg = apply_overrides(TrainConfig(), {"env.num_envs": 16, "iterations": 1, "ppo.num_steps_per_env": 8})
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / ".lock").write_text(f"{socket.gethostname()} {os.getpid()}")  # a live process holds it
+    with pytest.raises(RunError, match=f"being trained by process {os.getpid()}"):
+        train(cfg, run, quiet=True)
+    assert not (run / "config.json").exists()
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    (run / ".lock").write_text(f"{socket.gethostname()} {gone.pid}")  # its process has exited: taken over
+    train(cfg, run, quiet=True)
+    assert (run / "policy.onnx").is_file() and not (run / ".lock").exists()
