@@ -74,15 +74,25 @@ class ClassicalAgent:
 
 
 def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
-    """The frozen tuned gains of `kind` from configs/classical_gains.json (defaults if none tuned yet)."""
-    path = pathlib.Path(path) if path is not None else DEFAULT_GAINS
+    """The frozen tuned gains of `kind` from `path` (default configs/classical_gains.json, where a controller not
+    tuned yet gets the default gains); a file given explicitly must hold gains for `kind`."""
+    given = path is not None
+    path = pathlib.Path(path) if given else DEFAULT_GAINS
     if not path.is_file():
+        if given:
+            raise RunError(f"gains file not found: {path}")
         return ServoGains()
     try:
         data = json.loads(path.read_text())
         if kind not in data:
+            if given:
+                raise RunError(f"{path} holds no gains for {kind} (it has: {', '.join(data) or 'none'})")
             return ServoGains()
-        return ServoGains(**data[kind]["gains"])
+        values = data[kind]["gains"]
+        if not isinstance(values, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   for v in values.values()):
+            raise TypeError("'gains' must map each gain to a number")
+        return ServoGains(**values)
     except (ValueError, KeyError, TypeError) as exc:
         raise RunError(f"{path}: no usable gains for {kind} ({exc})") from None
 

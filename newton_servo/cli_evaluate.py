@@ -9,7 +9,7 @@ import pathlib
 from newton_servo.cli import (
     ArgumentParser, existing_file, non_negative_float, non_negative_int, positive_float, positive_int, run_main,
 )
-from newton_servo.config import ConditionsConfig, ConfigError, EnvConfig, SceneConfig, from_dict, replace
+from newton_servo.config import ConditionsConfig, ConfigError, EnvConfig, SceneConfig, TaskParams, from_dict, replace
 
 PERTURB = ("none", "action", "visual", "dropout")
 
@@ -19,7 +19,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--policy", required=True, help="a checkpoint (model_<it>.pt or a run directory), classical2d or classical3d")
     p.add_argument("--episodes", type=positive_int, default=200, help="episodes per run (default 200)")
     p.add_argument("--runs", type=positive_int, default=5, help="runs, each with its own seed (default 5)")
-    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the first run")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="seed of the first run (the classical gains were tuned on reset seeds below 100 and 10,000; "
+                        "the study evaluates controllers from seed 2000 and policies from 1000)")
     p.add_argument("--motion", choices=["static", "lateral", "helix"], default="static")
     p.add_argument("--perturb", choices=PERTURB, default="none")
     p.add_argument("--level", type=non_negative_float, default=0.2, help="noise std or dropout probability (default 0.2)")
@@ -80,6 +82,9 @@ def main(argv: list[str]) -> int:
             raise ConfigError(f"--json {args.json} is a directory")
         if not out.parent.exists():
             raise ConfigError(f"--json: directory {out.parent} does not exist")
+    if args.rerun and pathlib.Path(args.rerun).exists() and not pathlib.Path(args.rerun).is_dir():
+        raise ConfigError(f"--rerun {args.rerun} is a file; give a directory for the recordings")
+    task = TaskParams()
     if args.policy in CLASSICAL:
         env_cfg = EnvConfig(device=device, obs=args.obs or "full")
         gains = load_gains(args.policy, args.gains)
@@ -91,13 +96,17 @@ def main(argv: list[str]) -> int:
         if args.obs:
             agent.check_obs(args.obs)
         env_cfg = replace(env_cfg, device=device, obs=agent.obs)
+        final = agent.meta["train"].get("curriculum", {}).get("final")
+        if final is not None and from_dict(TaskParams, final) != task:  # trained to another final task than SPEC's
+            task = from_dict(TaskParams, final)
+            print(f"[newton-servo] evaluating on the final task this policy was trained to: {final}", flush=True)
         make_agent = lambda env: agent  # noqa: E731
         label = agent.name
     if args.scene:
         env_cfg = dataclasses.replace(env_cfg, scene=SceneConfig(usd_path=str(pathlib.Path(args.scene).resolve())))
     if args.perception:
         env_cfg = replace(env_cfg, **{"perception.mode": args.perception})
-    ecfg = EvalConfig(episodes=args.episodes, runs=args.runs, seed=args.seed, conditions=conditions)
+    ecfg = EvalConfig(episodes=args.episodes, runs=args.runs, seed=args.seed, conditions=conditions, task=task)
     if not args.quiet:
         print(f"[newton-servo] {label}: {ecfg.runs} runs x {ecfg.episodes} episodes, motion {args.motion}, "
               f"perturbation {args.perturb} (level {args.level}), focal scale {args.focal_scale}, on {device}", flush=True)

@@ -41,8 +41,9 @@ def main(argv: list[str]) -> int:
     result = run_study(cfg)
     if "left" in result:
         left = result["left"]
-        print(f"[newton-servo] stopped after {args.stop_after:g} min: {left['train']} training runs and "
-              f"{left['eval']} evaluations left; run the same command again to continue")
+        why = f"after {args.stop_after:g} min" if left.get("why") == "time" else "on a signal"
+        print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
+              "run the same command again to continue")
         return EXIT_PARTIAL
     print(f"[newton-servo] wrote {len(result['tables'])} tables, training_curves.png and REPORT.md to {cfg.out}")
     for claim, verdict, evidence in result["claims"]:

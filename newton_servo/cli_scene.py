@@ -29,6 +29,8 @@ from newton_servo.scene_edit import (
 def usd_out(text: str | None) -> str | None:
     if text is not None and pathlib.Path(text).suffix not in (".usda", ".usd", ".usdc"):
         raise SceneError(f"--out {text}: a scene file must end in .usda, .usd or .usdc")
+    if text is not None and not pathlib.Path(text).resolve().parent.is_dir():
+        raise SceneError(f"--out {text}: directory {pathlib.Path(text).parent} does not exist")
     return text
 
 

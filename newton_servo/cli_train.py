@@ -111,17 +111,22 @@ def main(argv: list[str]) -> int:
     print(f"[newton-servo] {cfg.curriculum.kind} curriculum, obs {cfg.env.obs}, {cfg.env.num_envs} envs on "
           f"{cfg.env.device}, {cfg.total_iterations} iterations ({cfg.total_iterations * cfg.steps_per_iteration:,} "
           f"env-steps) -> {run_dir}", flush=True)
-    stop = {"runner": None}
+    stop = {"runner": None, "asked": False}
 
     def on_signal(signum, frame):  # finish the iteration, save, stop (a second signal kills)
         signal.signal(signum, signal.SIG_DFL)
+        stop["asked"] = True
         if stop["runner"] is not None:
             stop["runner"].stop_requested = True
+
+    def on_runner(runner):  # a signal that came while the runner was being built stops it at once
+        stop["runner"] = runner
+        runner.stop_requested = stop["asked"]
 
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         runner = train(cfg, run_dir, resume=args.resume, print_every=args.print_every, quiet=True,
-                       on_runner=lambda r: stop.__setitem__("runner", r), record_every=args.record_every)
+                       on_runner=on_runner, record_every=args.record_every)
     finally:  # a caller in this process (reproduce.py, one run at a time) gets its own handling back
         signal.signal(signal.SIGTERM, previous)
     if runner.is_distributed:

@@ -45,6 +45,8 @@ class EvalConfig:
     max_envs: int = 1000
     """Episodes run in parallel batches of at most this many environments."""
     conditions: ConditionsConfig = field(default_factory=ConditionsConfig)
+    task: TaskParams = field(default_factory=TaskParams)
+    """The task evaluated on: the hard static setting of SPEC 4 (p = 1), or the final task a policy was trained to."""
 
 
 def run_metrics(records: np.ndarray) -> dict[str, float]:
@@ -109,11 +111,11 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
     from newton_servo.env import ServoEnv  # noqa: PLC0415
 
     batch = min(eval_cfg.episodes, eval_cfg.max_envs)
-    env_cfg = dataclasses.replace(env_cfg, num_envs=batch, task=TaskParams(), conditions=eval_cfg.conditions)
+    env_cfg = dataclasses.replace(env_cfg, num_envs=batch, task=eval_cfg.task, conditions=eval_cfg.conditions)
     if env is None or env.num_envs != batch:
         env = ServoEnv(env_cfg)
     else:
-        env.set_task_params(TaskParams())
+        env.set_task_params(eval_cfg.task)
         env.set_conditions(eval_cfg.conditions)
     agent = make_agent(env)
     per_run = []
@@ -135,7 +137,8 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
                   flush=True)
     return {
         "metrics": summarise(per_run),
-        "config": {"agent": label, "eval": to_dict(eval_cfg), "env": to_dict(env_cfg)},
+        "config": {"agent": label, "eval": to_dict(eval_cfg), "env": to_dict(env_cfg),
+                   **({"gains": to_dict(agent.controller.gains)} if hasattr(agent, "controller") else {})},
         "wall_s": time.time() - t_start,
     }
 

@@ -12,6 +12,8 @@ import math
 import pathlib
 import tempfile
 
+import numpy as np
+
 from newton_servo.scene import (
     RESOLUTION_ATTR, THRUST_TO_WEIGHT_ATTR, DistractorSpec, SceneError, camera_mount_quat_wxyz, open_stage, read_scene,
 )
@@ -244,6 +246,18 @@ def check_newton_loads(path) -> None:
         raise SceneError(f"Newton's importer refused the edited scene: {exc}") from None
 
 
+def check_target_chromatic(path) -> None:
+    """The environment segments the target by hue: refuse a grey, white or black one (as ServoEnv would)."""
+    from newton_servo.config import PerceptionConfig  # noqa: PLC0415
+    from newton_servo.kernels.cues import color_matches_target  # noqa: PLC0415 (host helper)
+
+    color = np.array(scene_parameters(path)["target"]["color"], dtype=np.float64)
+    pcfg = PerceptionConfig()
+    if not color_matches_target(color, color, pcfg.hue_tolerance_deg, pcfg.min_chroma):
+        raise SceneError(f"target colour {tuple(round(float(c), 3) for c in color)} is not chromatic enough for "
+                         f"colour segmentation (chroma below {pcfg.min_chroma}); choose a hue such as red or green")
+
+
 def edit_scene(path, apply, out=None) -> pathlib.Path:
     """Open `path`, run `apply(stage)`, validate, and write to `out` (default `path`), atomically."""
     from newton_servo.runio import atomic_write_bytes  # noqa: PLC0415
@@ -257,6 +271,7 @@ def edit_scene(path, apply, out=None) -> pathlib.Path:
         staged = pathlib.Path(tmp) / out.name
         stage.GetRootLayer().Export(str(staged))
         read_scene(staged, DRONE, CAMERA, TARGET)
+        check_target_chromatic(staged)
         check_newton_loads(staged)
         data = staged.read_bytes()
     atomic_write_bytes(out, data)

@@ -182,7 +182,8 @@ def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: boo
     else:  # several at once (on one GPU): one process each
         with open(log, "a") as f:
             proc = subprocess.Popen([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *args], stdout=f,
-                                    stderr=subprocess.STDOUT, cwd=REPO_ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                    stderr=subprocess.STDOUT, cwd=REPO_ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                    start_new_session=True)
             if procs is not None:
                 procs.add(proc)
             try:
@@ -190,7 +191,8 @@ def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: boo
             finally:
                 if procs is not None:
                     procs.discard(proc)
-        if code not in (0, EXIT_PARTIAL):
+        stopped = code == EXIT_PARTIAL or (code == -signal.SIGTERM and deadline.stop.is_set())  # before its handler
+        if code != 0 and not stopped:
             raise RuntimeError(f"training {run_dir.name} failed (exit {code}); see {log}")
     if not run_done(run_dir):
         deadline.stop.set()  # stopped by a signal: start nothing more
@@ -283,8 +285,9 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     """Train what is missing, evaluate what is missing, then write the tables, figure and report.
 
     With `cfg.stop_after_s`, stops starting work at that time and returns {"left": {...}} without the
-    outputs, which need every run; the same call again continues where this one stopped. SIGTERM does the
-    same at once: the runs in progress save a checkpoint and stop, and are continued by the next call."""
+    outputs, which need every run; the same call again continues where this one stopped. SIGTERM (and Ctrl-C
+    with several runs at once) does the same at once: the runs in progress save a checkpoint and stop, and the
+    next call goes on with them."""
     from newton_servo.study_report import write_outputs  # noqa: PLC0415
 
     out = pathlib.Path(cfg.out)
@@ -294,7 +297,9 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     t0 = time.time()
     deadline = Deadline(t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf"))
     procs: set = set()
-    with _stop_on_sigterm(deadline, procs):
+    # Ctrl-C too where the runs are subprocesses; one run in this process stops at once on Ctrl-C, as before
+    signals = (signal.SIGTERM,) if cfg.jobs == 1 else (signal.SIGTERM, signal.SIGINT)
+    with _stop_on_signals(deadline, procs, signals):
         jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
         _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
              f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
@@ -302,10 +307,11 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
         if not train_left:  # the learned policies can be evaluated only once every run is trained
             _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
         _write_timing(timing_path, timing)
-    left = {"train": train_left, "eval": sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))}
+    left = {"train": train_left, "eval": sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg)),
+            "why": "signal" if deadline.stop.is_set() else "time"}
     if left["train"] or left["eval"]:
-        why = "on SIGTERM" if deadline.stop.is_set() else "at the time limit"
-        _log(f"stopped {why}: {left['train']} training runs and {left['eval']} evaluations left")
+        _log(f"stopped {'on a signal' if left['why'] == 'signal' else 'at the time limit'}: {left['train']} training "
+             f"runs and {left['eval']} evaluations left")
         return {"left": left}
     return write_outputs(cfg, timing)
 
@@ -359,23 +365,29 @@ def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pr
 
 
 @contextlib.contextmanager
-def _stop_on_sigterm(deadline: Deadline, procs: set):
-    """While the study runs: SIGTERM starts nothing more and passes the signal on to the training subprocesses
-    (which save a checkpoint and stop). Outside the main thread (no signals there), a no-op."""
+def _stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
+    """While the study runs, the first of `signals` starts nothing more and sends SIGTERM to the training
+    subprocesses (each in its own session, so that only the study signals them: they finish the iteration, save
+    and stop); a second one kills them and raises KeyboardInterrupt. Outside the main thread, a no-op."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    count = [0]
 
-    def on_term(signum, frame):
+    def on_signal(signum, frame):
+        count[0] += 1
         deadline.stop.set()
         for proc in list(procs):
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signal.SIGTERM) if count[0] == 1 else proc.kill()
+        if count[0] > 1:
+            raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, on_term)
+    previous = {s: signal.signal(s, on_signal) for s in signals}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int], what: str = "") -> None:

@@ -115,6 +115,13 @@ def resolve_device(device: str | None) -> str:
         raise ConfigError(f"device '{device}' asked for, but no CUDA device is available")
     if device != "cpu" and not device.startswith("cuda"):
         raise ConfigError(f"device must be cpu, cuda, cuda:N or auto, got '{device}'")
+    if device.startswith("cuda:"):
+        index = device.split(":", 1)[1]
+        if not index.isdigit():
+            raise ConfigError(f"device must be cpu, cuda, cuda:N or auto, got '{device}'")
+        if int(index) >= torch.cuda.device_count():
+            raise ConfigError(f"device '{device}' asked for, but this machine has {torch.cuda.device_count()} CUDA "
+                              f"device(s): cuda:0 to cuda:{torch.cuda.device_count() - 1}")
     return "cuda:0" if device == "cuda" else device
 
 

@@ -43,6 +43,8 @@ def work(tmp_path):
     run = tmp_path / "existing_run"
     run.mkdir()
     (run / "config.json").write_text('{"train": {}}')
+    (tmp_path / "gains2d.json").write_text('{"classical2d": {"gains": {"kp_u": 1.0}}}')
+    (tmp_path / "gains_text.json").write_text('{"classical3d": {"gains": {"kp_u": "abc"}}}')
     return tmp_path
 
 
@@ -78,6 +80,9 @@ EVAL_CASES = [
     (["--policy", "classical3d", "--json", "{w}/no_dir/out.json"], "does not exist"),
     (["--policy", "classical3d", "--scene", "{w}/foreign.usda", "--episodes", "2", "--runs", "1"], "no drone prim"),
     (["--policy", "pid"], "no such checkpoint or controller"),
+    (["--policy", "classical3d", "--gains", "{w}/gains2d.json"], "holds no gains for classical3d"),
+    (["--policy", "classical3d", "--gains", "{w}/gains_text.json"], "must map each gain to a number"),
+    (["--policy", "classical3d", "--rerun", "{w}/bad.json"], "is a file"),
 ]
 
 SCENE_CASES = [
@@ -93,6 +98,8 @@ SCENE_CASES = [
     (["add-distractor", "{w}/scene.usda", "--name", "Box", "--size", "-1"], "must be positive"),
     (["add-distractor", "{w}/scene.usda", "--name", "Box", "--color", "plaid"], "unknown colour"),
     (["create", "{w}/scene.usda"], "exists; pass --force"),
+    (["set", "{w}/scene.usda", "target.color=grey"], "not chromatic enough"),
+    (["set", "{w}/scene.usda", "target.size=0.3", "--out", "{w}/no_dir/new.usda"], "does not exist"),
 ]
 
 

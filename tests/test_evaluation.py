@@ -137,6 +137,26 @@ def test_evaluate_cli_json_has_every_key(tmp_path, repo_root):
         assert set(data["metrics"][key]) >= {"mean", "std"}
     assert "config" in data and data["config"]["eval"]["episodes"] == 6
     assert "centre error" in r.stdout  # the table
+    from newton_servo.agents import load_gains
+    from newton_servo.config import to_dict
+
+    assert data["config"]["gains"] == to_dict(load_gains("classical3d"))  # the gains the numbers came from
+
+
+def test_a_policy_is_evaluated_on_the_final_task_it_was_trained_to(tmp_path, repo_root):
+    from newton_servo.config import apply_overrides
+    from newton_servo.train import TrainConfig, train
+
+    cfg = apply_overrides(TrainConfig(), {"env.num_envs": 16, "iterations": 1, "ppo.num_steps_per_env": 8,
+                                          "curriculum.final.target_max_depth_m": 3.0})
+    train(cfg, tmp_path / "run", quiet=True)
+    out = tmp_path / "res.json"
+    r = run_cli("--policy", str(tmp_path / "run"), "--episodes", "4", "--runs", "1", "--json", str(out), "--quiet",
+                cwd=repo_root)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["config"]["eval"]["task"]["target_max_depth_m"] == 3.0
+    assert data["config"]["env"]["task"]["target_max_depth_m"] == 3.0 and "final task" in r.stdout
 
 
 def test_same_seed_same_numbers(tmp_path, repo_root):

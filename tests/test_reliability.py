@@ -154,3 +154,17 @@ def test_a_run_is_trained_by_one_process_at_a_time(tmp_path):
     (run / ".lock").write_text(f"{socket.gethostname()} {gone.pid}")  # its process has exited: taken over
     train(cfg, run, quiet=True)
     assert (run / "policy.onnx").is_file() and not (run / ".lock").exists()
+
+
+def test_atomic_writes_keep_the_file_mode(tmp_path):
+    from newton_servo.runio import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "new.txt", "a")
+        assert (tmp_path / "new.txt").stat().st_mode & 0o777 == 0o644  # as open() would make it, not mkstemp's 0600
+        os.chmod(tmp_path / "new.txt", 0o640)
+        atomic_write_text(tmp_path / "new.txt", "b")
+        assert (tmp_path / "new.txt").stat().st_mode & 0o777 == 0o640 and (tmp_path / "new.txt").read_text() == "b"
+    finally:
+        os.umask(old)

@@ -84,25 +84,32 @@ def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path)
         run_evaluations(cfg, quiet=True, classical_only=True)
 
 
-def test_sigterm_stops_the_study_and_reaches_its_training_processes():
+def test_a_signal_stops_the_study_and_reaches_its_training_processes():
     import os
     import signal
 
-    from newton_servo.study import _stop_on_sigterm
+    from newton_servo.study import _stop_on_signals
 
     class Proc:
-        signals: list = []
+        got: list = []
 
         def send_signal(self, sig):
-            self.signals.append(sig)
+            self.got.append(sig)
+
+        def kill(self):
+            self.got.append("kill")
 
     deadline, procs = Deadline(), {Proc()}
-    before = signal.getsignal(signal.SIGTERM)
-    with _stop_on_sigterm(deadline, procs):
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(0.1)
-    assert deadline.passed() and Proc.signals == [signal.SIGTERM]
-    assert signal.getsignal(signal.SIGTERM) is before  # the handler is the caller's again
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        with _stop_on_signals(deadline, procs, (signal.SIGTERM, signal.SIGINT)):
+            os.kill(os.getpid(), signal.SIGINT)  # the first: stop starting work, ask the runs to stop
+            time.sleep(0.1)
+            assert deadline.passed() and Proc.got == [signal.SIGTERM]
+            os.kill(os.getpid(), signal.SIGTERM)  # the second: kill them
+            time.sleep(0.1)
+    assert Proc.got == [signal.SIGTERM, "kill"]
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before  # the caller's handlers again
 
 
 def test_welch_and_the_verdict_rules():
@@ -135,3 +142,26 @@ def test_tables_escape_pipes_and_write_numeric_csv():
     rows = list(csv.reader(io.StringIO(text)))
     assert rows[0] == ["method", "|dR| mean", "|dR| std", "reward mean", "reward std"]
     assert rows[1][0] == "A|B" and [float(x) for x in rows[1][1:]] == pytest.approx([2.0, np.sqrt(2), 2.0, 0.0])
+
+
+def test_sigterm_mid_study_stops_its_runs_with_checkpoints(tmp_path, repo_root):
+    """SIGTERM to reproduce.py with two runs at once: both save and stop, none counts as done, exit 75."""
+    import os
+    import signal
+
+    out = tmp_path / "study"
+    cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "1", "--budget", "98304", "--num-envs", "64",
+           "--episodes", "4", "--device", "cpu", "--jobs", "2", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=repo_root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    runs = [out / "runs" / "direct-full-s0", out / "runs" / "visual-full-s0"]
+    deadline = time.time() + 240
+    while not all((r / "config.json").is_file() for r in runs) and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(3)
+    os.kill(proc.pid, signal.SIGTERM)
+    text = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 75, text[-3000:]
+    assert "stopped on a signal" in text and "Traceback" not in text
+    for r in runs:
+        assert list(r.glob("model_*.pt")) and not (r / "policy.onnx").exists() and not (r / ".lock").exists(), r
+        assert not run_done(r)
