@@ -112,6 +112,17 @@ def check_run_settings(cfg: StudyConfig, run_dir: pathlib.Path) -> None:
                        f"the same --budget and --num-envs as before")
 
 
+def check_finished_work(cfg: StudyConfig) -> None:
+    """Every run and evaluation already in `cfg.out` was made with the study's settings (else RunError)."""
+    from newton_servo.agents import CLASSICAL  # noqa: PLC0415
+
+    for job in training_jobs(cfg):
+        check_run_settings(cfg, pathlib.Path(cfg.out) / "runs" / run_name(*job))
+    for agent, cond in eval_jobs(cfg):
+        if eval_path(cfg, agent, cond).is_file():
+            check_eval_settings(cfg, eval_path(cfg, agent, cond), *eval_runs_and_seed(cfg, agent in CLASSICAL))
+
+
 def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
     """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
     from newton_servo.runio import RunError  # noqa: PLC0415
@@ -299,6 +310,7 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     procs: set = set()
     # Ctrl-C too where the runs are subprocesses; one run in this process stops at once on Ctrl-C, as before
     signals = (signal.SIGTERM,) if cfg.jobs == 1 else (signal.SIGTERM, signal.SIGINT)
+    check_finished_work(cfg)  # before any training: a mismatch is an error now, not after hours
     with _stop_on_signals(deadline, procs, signals):
         jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
         _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "

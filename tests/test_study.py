@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from newton_servo.study import Deadline, StudyConfig, eval_jobs, run_done, run_evaluations
+from newton_servo.study import Deadline, StudyConfig, eval_jobs, run_done, run_evaluations, run_study
 
 
 def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
@@ -77,6 +77,8 @@ def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path)
     check_run_settings(StudyConfig(out=str(tmp_path), num_envs=16, budget_env_steps=384), run)  # the same: reused
     with pytest.raises(RunError, match="was trained with"):
         check_run_settings(StudyConfig(out=str(tmp_path), num_envs=16, budget_env_steps=768), run)
+    with pytest.raises(RunError, match="was trained with"):  # a finished run too, before any work starts
+        run_study(StudyConfig(out=str(tmp_path), seeds=1, num_envs=16, budget_env_steps=768), quiet=True)
     cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=8)
     atomic_write_json(tmp_path / "evals" / "classical2d__static.json",
                       {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000}}, "metrics": {}})
