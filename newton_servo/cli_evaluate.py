@@ -97,8 +97,9 @@ def main(argv: list[str]) -> int:
             agent.check_obs(args.obs)
         env_cfg = replace(env_cfg, device=device, obs=agent.obs)
         final = agent.meta["train"].get("curriculum", {}).get("final")
-        if final is not None and from_dict(TaskParams, final) != task:  # trained to another final task than SPEC's
-            task = from_dict(TaskParams, final)
+        trained = from_dict(TaskParams, final) if final is not None else task
+        if trained != task:  # trained to another final task than SPEC's
+            task = trained
             print(f"[newton-servo] evaluating on the final task this policy was trained to: {final}", flush=True)
         make_agent = lambda env: agent  # noqa: E731
         label = agent.name

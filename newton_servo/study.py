@@ -114,12 +114,18 @@ def check_run_settings(cfg: StudyConfig, run_dir: pathlib.Path) -> None:
 
 def check_finished_work(cfg: StudyConfig) -> None:
     """Every run and evaluation already in `cfg.out` was made with the study's settings (else RunError)."""
-    from newton_servo.agents import CLASSICAL  # noqa: PLC0415
-
     for job in training_jobs(cfg):
         check_run_settings(cfg, pathlib.Path(cfg.out) / "runs" / run_name(*job))
+    check_finished_evals(cfg)
+
+
+def check_finished_evals(cfg: StudyConfig, classical_only: bool = False) -> None:
+    """Every evaluation already on disk (of the classical controllers only, with `classical_only`) was made with the
+    study's episodes, runs and seed (else RunError)."""
+    from newton_servo.agents import CLASSICAL  # noqa: PLC0415
+
     for agent, cond in eval_jobs(cfg):
-        if eval_path(cfg, agent, cond).is_file():
+        if (agent in CLASSICAL or not classical_only) and eval_path(cfg, agent, cond).is_file():
             check_eval_settings(cfg, eval_path(cfg, agent, cond), *eval_runs_and_seed(cfg, agent in CLASSICAL))
 
 
@@ -169,8 +175,7 @@ def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: boo
     from newton_servo.cli import EXIT_PARTIAL  # noqa: PLC0415
 
     deadline = deadline or Deadline()
-    run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)
-    check_run_settings(cfg, run_dir)
+    run_dir = pathlib.Path(cfg.out) / "runs" / run_name(curriculum, obs, seed)  # its settings: check_finished_work
     if run_done(run_dir):
         return 0.0
     if deadline.passed():
@@ -242,13 +247,9 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
     from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
 
     t0 = time.time()
-    todo = []
-    for a, c in eval_jobs(cfg):
-        if a in CLASSICAL or not classical_only:
-            if eval_path(cfg, a, c).is_file():
-                check_eval_settings(cfg, eval_path(cfg, a, c), *eval_runs_and_seed(cfg, a in CLASSICAL))
-            else:
-                todo.append((a, c))
+    check_finished_evals(cfg, classical_only)
+    todo = [(a, c) for a, c in eval_jobs(cfg)
+            if not eval_path(cfg, a, c).is_file() and (a in CLASSICAL or not classical_only)]
     envs: dict = {}
     deadline = deadline or Deadline()
     for i, (agent, cond) in enumerate(todo):

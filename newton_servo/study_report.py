@@ -224,7 +224,7 @@ def convergence(cfg: StudyConfig) -> str:
         if k >= 1:
             last, before = np.nanmean(r[-k:]), np.nanmean(r[-2 * k:-k])
             changes.append(100.0 * (last - before) / abs(before) if before else np.nan)
-    change = Stat.of(np.array(changes), 2, "{m:+.{d}f}% +- {s:.{d}f}")
+    change = pct(np.array(changes))
     if change.mean != change.mean:
         return "not measured (too few training iterations recorded)"
     if abs(change.mean) < CONVERGED_CHANGE_PCT:

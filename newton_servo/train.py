@@ -173,9 +173,7 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
     world, rank, _ = dist_info()
     if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
         saved = load_run_config(run_dir)
-        saved = dataclasses.replace(saved, env=dataclasses.replace(saved.env, device=cfg.env.device))
-        if to_dict(saved) != to_dict(cfg):
-            cfg = saved
+        cfg = dataclasses.replace(saved, env=dataclasses.replace(saved.env, device=cfg.env.device))
     elif rank == 0 and ((run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt"))):
         raise RunError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir")
     seed = rank_seed(cfg.seed, rank)
