@@ -143,10 +143,13 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
     }
 
 
-def fmt(mean: float, std: float, digits: int) -> str:
+def fmt(mean: float, std: float, digits: int, runs=()) -> str:
+    """'mean +- std', with how many runs it is over where some were left out as non-finite."""
     if not math.isfinite(mean):
         return "n/a"
-    return f"{mean:.{digits}f} +- {std:.{digits}f}"
+    text = f"{mean:.{digits}f} +- {std:.{digits}f}"
+    kept = sum(math.isfinite(v) for v in runs)
+    return f"{text} ({kept} of {len(runs)} runs)" if kept < len(runs) else text
 
 
 DIGITS = {"reward": 2, "episode_length": 1, "center_error": 4, "depth_error": 4, "visibility": 3, "success": 4,
@@ -159,6 +162,6 @@ def format_table(results: dict[str, dict], metrics=METRICS) -> str:
     rule = "|---|" + "---|" * len(metrics)
     rows = [head, rule]
     for name, res in results.items():
-        cells = [fmt(res["metrics"][m]["mean"], res["metrics"][m]["std"], DIGITS[m]) for m in metrics]
+        cells = [fmt(s["mean"], s["std"], DIGITS[m], s.get("runs", ())) for m, s in ((m, res["metrics"][m]) for m in metrics)]
         rows.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -57,17 +57,23 @@ class Stat:
     std: float
     digits: int
     fmt: str = "{m:.{d}f} +- {s:.{d}f}"
+    dropped: int = 0  # runs left out as non-finite (a metric no step of theirs defined)
+    total: int = 0
 
     @classmethod
     def of(cls, x: np.ndarray, digits: int, fmt: str = "{m:.{d}f} +- {s:.{d}f}") -> Stat:
-        x = np.asarray(x, dtype=np.float64)
+        x = np.asarray(x, dtype=np.float64).ravel()
+        total = x.size
         x = x[np.isfinite(x)]
         if x.size == 0:
-            return cls(float("nan"), float("nan"), digits, fmt)
-        return cls(float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0, digits, fmt)
+            return cls(float("nan"), float("nan"), digits, fmt, total, total)
+        return cls(float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0, digits, fmt, total - x.size, total)
 
     def __str__(self) -> str:
-        return "n/a" if self.mean != self.mean else self.fmt.format(m=self.mean, s=self.std, d=self.digits)
+        if self.mean != self.mean:
+            return "n/a"
+        text = self.fmt.format(m=self.mean, s=self.std, d=self.digits)
+        return f"{text} ({self.total - self.dropped} of {self.total} runs)" if self.dropped else text
 
 
 def ms(x: np.ndarray, digits: int) -> Stat:

@@ -85,6 +85,19 @@ def test_metrics_on_a_hand_made_trajectory():
     assert m["survival"] == 0.5
 
 
+def test_a_run_with_no_visible_step_is_left_out_of_its_mean_and_the_table_says_so():
+    from newton_servo.evaluate import format_table, summarise
+
+    blind = np.zeros((1, EPISODE_FIELDS))
+    blind[0, [5, 6, 11]] = [1.0, 500, 1]  # never saw the target: no centre or depth error is defined
+    seen = np.zeros((1, EPISODE_FIELDS))
+    seen[0, [5, 6, 7, 8, 9, 11]] = [90.0, 500, 500, 10.0, 50.0, 1]
+    stats = summarise([run_metrics(seen), run_metrics(blind), run_metrics(seen)])
+    assert stats["center_error"]["mean"] == pytest.approx(0.02) and math.isnan(stats["center_error"]["runs"][1])
+    row = format_table({"x": {"metrics": stats}}, metrics=("reward", "center_error")).splitlines()[2]
+    assert row == "| x | 60.33 +- 51.38 | 0.0200 +- 0.0000 (2 of 3 runs) |"
+
+
 def test_perturbation_statistics():
     n = 4000
     env = make_env(n, **{"conditions.cue_noise_std": 0.2})

@@ -144,6 +144,9 @@ def test_tables_escape_pipes_and_write_numeric_csv():
     rows = list(csv.reader(io.StringIO(text)))
     assert rows[0] == ["method", "|dR| mean", "|dR| std", "reward mean", "reward std"]
     assert rows[1][0] == "A|B" and [float(x) for x in rows[1][1:]] == pytest.approx([2.0, np.sqrt(2), 2.0, 0.0])
+    # a run whose metric is undefined (NaN) is left out, and the cell says so
+    assert str(Stat.of(np.array([1.0, np.nan, 3.0]), 1)) == "2.0 +- 1.4 (2 of 3 runs)"
+    assert str(Stat.of(np.array([np.nan, np.nan]), 1)) == "n/a"
 
 
 def test_sigterm_mid_study_stops_its_runs_with_checkpoints(tmp_path, repo_root):
