@@ -164,11 +164,12 @@ class EpisodeRecorder:
                 for name, value in zip(REWARD_TERMS, terms[j]):
                     rec.log(f"reward/{name}", rr.Scalars(float(value)))
                 rec.log("reward/total", rr.Scalars(float(reward[j])))
+            if acts is not None and not done_now:  # on the last step the cues are already the next episode's
                 c = cue[j]
                 depth_err = abs(c[2] * env.cfg.perception.depth_range_m - env.cfg.reward.desired_depth_m)
                 success = c[3] > 0.5 and np.hypot(c[0], c[1]) < env.cfg.reward.success_center_error and \
                     depth_err < env.cfg.reward.success_depth_error_m
-                rec.log("metrics/success", rr.Scalars(float(success and not done_now)))
+                rec.log("metrics/success", rr.Scalars(float(success)))
             if done_now:
                 self._finish(j, rec, ep_last[j], env)
 

@@ -45,6 +45,11 @@ def test_recorded_episode_reads_back(tmp_path, repo_root):
     length = s["final_metrics"]["episode_length"]
     assert s["steps"] == length == 500  # classical3d survives the full horizon
     assert len(steps) == length  # one drone pose per step (step 0 = the reset state, the last step resets)
+    success = [v for c in chunks if str(c.entity_path) == "/metrics/success"
+               for v in c.to_record_batch().column("Scalars:scalars").to_pylist()]
+    # one per step but the last (its cues are the next episode's); they add up to the episode's success steps
+    assert len(success) == length - 1
+    assert abs(sum(v[0] for v in success) - s["final_metrics"]["success"] * length) <= 1
     assert s["duration_s"] == pytest.approx(length * 0.02)
     summary = subprocess.run([sys.executable, "scripts/replay.py", str(files[0]), "--summary", "--json"],
                              cwd=repo_root, capture_output=True, text=True, timeout=120)
