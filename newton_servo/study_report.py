@@ -351,8 +351,10 @@ def _parts(timing: dict) -> str:
 
 
 def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
-    made_at = sorted({p["commit"] for p in timing.get("train_parts", []) + timing.get("eval_parts", [])
-                      if p.get("commit")})
+    parts = timing.get("train_parts", []) + timing.get("eval_parts", [])
+    made_at = sorted({p["commit"] for p in parts if p.get("commit")})
+    if made_at and any(not p.get("commit") for p in parts):
+        made_at.append("an unrecorded commit (older parts)")
     train_s = sum(p["wall_s"] for p in timing.get("train_parts", []))
     eval_s = sum(p["wall_s"] for p in timing.get("eval_parts", []))
     overlap_s = sum(p["wall_s"] for p in timing.get("eval_parts", []) if p.get("what") == BESIDE_TRAINING)
