@@ -143,13 +143,16 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
     }
 
 
+def with_runs_kept(text: str, kept: int, total: int) -> str:
+    """`text`, followed by how many runs it is over where some were left out as non-finite."""
+    return f"{text} ({kept} of {total} runs)" if kept < total else text
+
+
 def fmt(mean: float, std: float, digits: int, runs=()) -> str:
-    """'mean +- std', with how many runs it is over where some were left out as non-finite."""
+    """'mean +- std' over the finite values of `runs`."""
     if not math.isfinite(mean):
         return "n/a"
-    text = f"{mean:.{digits}f} +- {std:.{digits}f}"
-    kept = sum(math.isfinite(v) for v in runs)
-    return f"{text} ({kept} of {len(runs)} runs)" if kept < len(runs) else text
+    return with_runs_kept(f"{mean:.{digits}f} +- {std:.{digits}f}", sum(math.isfinite(v) for v in runs), len(runs))
 
 
 DIGITS = {"reward": 2, "episode_length": 1, "center_error": 4, "depth_error": 4, "visibility": 3, "success": 4,

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from newton_servo.evaluate import with_runs_kept
 from newton_servo.runio import atomic_write_bytes, atomic_write_text, read_curves, short_revision
 from newton_servo.study import ABLATIONS, BESIDE_TRAINING, CURRICULA, StudyConfig, card_name, eval_path, run_name
 
@@ -72,8 +73,8 @@ class Stat:
     def __str__(self) -> str:
         if self.mean != self.mean:
             return "n/a"
-        text = self.fmt.format(m=self.mean, s=self.std, d=self.digits)
-        return f"{text} ({self.total - self.dropped} of {self.total} runs)" if self.dropped else text
+        return with_runs_kept(self.fmt.format(m=self.mean, s=self.std, d=self.digits), self.total - self.dropped,
+                              self.total)
 
 
 def ms(x: np.ndarray, digits: int) -> Stat:
