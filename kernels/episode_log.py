@@ -3,8 +3,9 @@
 Each step, `compute_rewards` adds the records of the episodes that finished in it to `step_log`.
 `summarise_episodes` folds them into decayed sums (time constant ~ one rsl-rl iteration) and writes
 ratios of those sums: the mean over recently finished episodes of each reward term, and the metrics
-(centre and depth error over visible steps, visibility, success, survival). rsl-rl averages
-`extras["log"]` over an iteration's steps.
+(centre and depth error over visible steps, visibility, success, survival), and whether any episode has finished
+yet. rsl-rl averages `extras["log"]` over an iteration's steps; our runner averages over the steps that had finished
+episodes, so the values do not read low before the first episodes end.
 """
 
 from __future__ import annotations
@@ -35,7 +36,10 @@ LOG_KEYS: tuple[str, ...] = tuple(f"Episode_Reward/{t}" for t in REWARD_TERMS) +
     "Episode_Termination/died",
     "Episode_Termination/time_out",
     "Episode_Termination/diverged",
+    "Metrics/has_episodes",
 )
+"""The last key is 1 when some episode has finished recently and 0 before the first one, when the other values
+are undefined and read 0: a runner averages each value over the steps where it is 1 (see `OnPolicyServoRunner`)."""
 LOG_DECAY = 0.96
 """Weight of the older episodes per step: a time constant of 25 policy steps."""
 
@@ -66,6 +70,7 @@ def summarise_episodes(step_log: wp.array[wp.float32], decay: float, log_acc: wp
     values[12] = ratio(n - log_acc[EP_TIME_OUT], n)
     values[13] = ratio(log_acc[EP_TIME_OUT], n)
     values[14] = ratio(log_acc[EP_DIVERGED], n)
+    values[15] = wp.where(n > 1.0e-6, 1.0, 0.0)
 
 
 def launch_summarise_episodes(step_log, log_acc, values) -> None:

@@ -9,8 +9,8 @@ one CUDA graph on a single GPU (`newton_servo.ppo_graph.GraphedPPO`).
 
 from __future__ import annotations
 
+import math
 import os
-import statistics
 import time
 
 import torch
@@ -91,6 +91,7 @@ class ServoRunner(OnPolicyRunner):
             alg.broadcast_parameters()  # every rank starts from rank 0's weights
         steps_per_it = cfg["num_steps_per_env"] * env.num_envs * self.gpu_world_size
         log_view = env.log_tensor  # every value of extras["log"] in one device tensor, updated in place
+        has_episodes = log_view[-1:]  # 1 once some episode has finished: the other values are defined
         log_acc = torch.zeros_like(log_view)
         t_start = time.time()
         for it in range(start, total):
@@ -105,14 +106,15 @@ class ServoRunner(OnPolicyRunner):
                     obs, rewards, dones, extras = env.step(actions.to(env.device))
                     obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
                     alg.process_env_step(obs, rewards, dones, extras)
-                    log_acc += log_view  # one kernel instead of one per logged value
+                    log_acc.addcmul_(log_view, has_episodes)  # one kernel; the last entry counts the steps
                 t1 = time.time()
                 alg.compute_returns(obs)
             loss = alg.update()
             t2 = time.time()
             self.current_learning_iteration = it + 1
-            logs = dict(zip(env.log_keys, (log_acc / cfg["num_steps_per_env"]).tolist()))
-            if any(v != v for v in logs.values()) or any(v != v for v in loss.values()):
+            logs = episode_means(env.log_keys, log_acc.tolist(), cfg["num_steps_per_env"])
+            if any(not math.isfinite(v) for v in loss.values()) or (
+                    logs["Metrics/has_episodes"] > 0 and any(not math.isfinite(v) for v in logs.values())):
                 raise FloatingPointError(f"non-finite training statistics at iteration {it}: {logs} {loss}")
             row = {
                 "iteration": it + 1,
@@ -129,7 +131,8 @@ class ServoRunner(OnPolicyRunner):
             self.history.append(row)
             if writer is not None:
                 for k, v in logs.items():
-                    writer.add_scalar(k, v, it)
+                    if math.isfinite(v):  # NaN before the first episode ends: no point rather than a false 0
+                        writer.add_scalar(k, v, it)
                 for k, v in loss.items():
                     writer.add_scalar(f"Loss/{k}", v, it)
                 writer.add_scalar("Loss/learning_rate", alg.learning_rate, it)
@@ -137,8 +140,9 @@ class ServoRunner(OnPolicyRunner):
                 writer.add_scalar("Perf/total_fps", row["steps_per_s"], it)
                 writer.add_scalar("Perf/collection_time", row["collect_s"], it)
                 writer.add_scalar("Perf/learning_time", row["learn_s"], it)
-                writer.add_scalar("Train/mean_reward", logs.get("Episode_Reward/total", 0.0), it)
-                writer.add_scalar("Train/mean_episode_length", logs.get("Metrics/episode_length", 0.0), it)
+                if logs["Metrics/has_episodes"] > 0:
+                    writer.add_scalar("Train/mean_reward", logs["Episode_Reward/total"], it)
+                    writer.add_scalar("Train/mean_episode_length", logs["Metrics/episode_length"], it)
                 writer.add_scalar("Curriculum/progress", p, it)
                 for name in ("target_max_depth_m", "target_max_lateral_m", "target_max_vertical_m",
                              "action_limit", "moment_scale_nm", "smoothing_alpha"):
@@ -167,6 +171,10 @@ class ServoRunner(OnPolicyRunner):
         )
 
 
-def mean_of_last(history: list[dict], key: str, n: int = 10) -> float:
-    vals = [r[key] for r in history[-n:] if key in r]
-    return statistics.fmean(vals) if vals else float("nan")
+def episode_means(keys: tuple[str, ...], sums: list[float], num_steps: int) -> dict[str, float]:
+    """An iteration's episode statistics from sums over the steps that had finished episodes (the last key counts
+    them): NaN (not 0) before the first episode ends, and the last key becomes the fraction of such steps."""
+    n = sums[-1]
+    logs = {k: (v / n if n > 0 else float("nan")) for k, v in zip(keys[:-1], sums[:-1])}
+    logs[keys[-1]] = n / num_steps
+    return logs

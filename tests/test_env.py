@@ -123,6 +123,28 @@ def test_step_runs_without_nan_for_random_actions():
     assert all(torch.isfinite(v) for v in logs.values())
 
 
+def test_log_says_when_no_episode_has_finished_yet():
+    """Before the first episode ends the log's values are undefined: the last one says so (0), then turns 1."""
+    env = make_env(4)
+    assert env.log_keys[-1] == "Metrics/has_episodes"
+    hover = torch.zeros(4, 4)
+    hover[:, 0] = env.hover_action
+    for _ in range(3):
+        env.step(hover)
+        assert env.log_tensor[-1] == 0.0 and not env.log_tensor.any()
+    drone = np.array([[0.0, 0.0, 0.05]] + [[0.0, 0.0, 1.5]] * 3, dtype=np.float32)  # env 0 below 0.1 m
+    env.place(drone, drone + [3.0, 0.0, 0.0])
+    done = env.step(hover)[2]
+    assert done.tolist() == [1.0, 0.0, 0.0, 0.0]
+    assert env.log_tensor[-1] == 1.0
+    survival = env.log_tensor[env.log_keys.index("Metrics/survival")]
+    length = env.log_tensor[env.log_keys.index("Metrics/episode_length")]
+    assert survival == 0.0 and length == 4.0  # the one finished episode: died at its fourth step
+    for _ in range(5):  # no more endings: the decayed mean keeps describing that episode
+        env.step(hover)
+    assert env.log_tensor[-1] == 1.0 and env.log_tensor[env.log_keys.index("Metrics/episode_length")] == 4.0
+
+
 def test_each_steps_log_is_a_snapshot_that_later_steps_leave_alone():
     """rsl-rl keeps every step's extras["log"] until the iteration ends: they must not alias the live values."""
     env = make_env(16)

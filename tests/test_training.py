@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from newton_servo.config import TaskParams, apply_overrides
 from newton_servo.curriculum import CurriculumConfig, progress, task_params
+from newton_servo.runner import episode_means
 from newton_servo.study import run_done
 from newton_servo.train import TrainConfig, train
 
@@ -146,3 +149,11 @@ def test_gymnasium_wrappers_pass_the_checker():
             assert info["_final_obs"][term].all()
             break
     assert term.any()  # zero thrust: the drones fall through the floor within 30 steps
+
+
+def test_episode_means_average_over_steps_with_finished_episodes():
+    keys = ("Metrics/a", "Metrics/b", "Metrics/has_episodes")
+    logs = episode_means(keys, [6.0, 3.0, 3.0], 8)  # 3 of 8 steps had finished episodes
+    assert logs == pytest.approx({"Metrics/a": 2.0, "Metrics/b": 1.0, "Metrics/has_episodes": 3 / 8})
+    empty = episode_means(keys, [0.0, 0.0, 0.0], 8)
+    assert math.isnan(empty["Metrics/a"]) and math.isnan(empty["Metrics/b"]) and empty["Metrics/has_episodes"] == 0.0
