@@ -39,7 +39,7 @@ LOG_KEYS: tuple[str, ...] = tuple(f"Episode_Reward/{t}" for t in REWARD_TERMS) +
     "Metrics/has_episodes",
 )
 """The last key is 1 when some episode has finished recently and 0 before the first one, when the other values
-are undefined and read 0: a runner averages each value over the steps where it is 1 (see `OnPolicyServoRunner`)."""
+are undefined and read 0: a runner averages each value over the steps where it is 1 (see `newton_servo.runner.episode_means`)."""
 LOG_DECAY = 0.96
 """Weight of the older episodes per step: a time constant of 25 policy steps."""
 
