@@ -113,8 +113,9 @@ class ServoRunner(OnPolicyRunner):
             t2 = time.time()
             self.current_learning_iteration = it + 1
             logs = episode_means(env.log_keys, log_acc.tolist(), cfg["num_steps_per_env"])
+            had_episodes = logs[env.log_keys[-1]] > 0  # before the first episode ends the values are NaN
             if any(not math.isfinite(v) for v in loss.values()) or (
-                    logs["Metrics/has_episodes"] > 0 and any(not math.isfinite(v) for v in logs.values())):
+                    had_episodes and any(not math.isfinite(v) for v in logs.values())):
                 raise FloatingPointError(f"non-finite training statistics at iteration {it}: {logs} {loss}")
             row = {
                 "iteration": it + 1,
@@ -131,7 +132,7 @@ class ServoRunner(OnPolicyRunner):
             self.history.append(row)
             if writer is not None:
                 for k, v in logs.items():
-                    if math.isfinite(v):  # NaN before the first episode ends: no point rather than a false 0
+                    if had_episodes or k == env.log_keys[-1]:  # no point rather than a false 0
                         writer.add_scalar(k, v, it)
                 for k, v in loss.items():
                     writer.add_scalar(f"Loss/{k}", v, it)
@@ -140,7 +141,7 @@ class ServoRunner(OnPolicyRunner):
                 writer.add_scalar("Perf/total_fps", row["steps_per_s"], it)
                 writer.add_scalar("Perf/collection_time", row["collect_s"], it)
                 writer.add_scalar("Perf/learning_time", row["learn_s"], it)
-                if logs["Metrics/has_episodes"] > 0:
+                if had_episodes:
                     writer.add_scalar("Train/mean_reward", logs["Episode_Reward/total"], it)
                     writer.add_scalar("Train/mean_episode_length", logs["Metrics/episode_length"], it)
                 writer.add_scalar("Curriculum/progress", p, it)
