@@ -167,7 +167,8 @@ def git_revision() -> dict:
     commit = run("rev-parse", "HEAD")
     if not commit:
         return {"commit": os.environ.get("NEWTON_SERVO_COMMIT", "unknown"), "dirty": False}
-    return {"commit": commit, "dirty": bool(run("status", "--porcelain"))}
+    # the committed study (results/) is output, not code: writing it does not make the code dirty
+    return {"commit": commit, "dirty": bool(run("status", "--porcelain", "--", ".", ":(exclude)results"))}
 
 
 def short_revision() -> str:

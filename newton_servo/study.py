@@ -45,6 +45,8 @@ CONDITIONS: dict[str, ConditionsConfig] = {
 }
 SHIFT_METHODS = ("direct", "visual")
 """Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
+FOCAL_CONDITIONS = ("focal0.8", "focal1.2")
+"""The intrinsics study also evaluates Direct PPO with No Depth, as the paper's table does."""
 POLICY_EVAL_SEED = 1000
 CLASSICAL_EVAL_SEED = 2000
 """Evaluation seeds, apart from training's (0-4) and from the classical gains' tuning episodes (reset seeds below
@@ -127,6 +129,33 @@ def check_finished_evals(cfg: StudyConfig, classical_only: bool = False) -> None
     for agent, cond in eval_jobs(cfg):
         if (agent in CLASSICAL or not classical_only) and eval_path(cfg, agent, cond).is_file():
             check_eval_settings(cfg, eval_path(cfg, agent, cond), *eval_runs_and_seed(cfg, agent in CLASSICAL))
+
+
+EVAL_ENV_PER_JOB = ("device", "num_envs", "obs", "task", "conditions")
+"""Environment fields an evaluation sets itself (device and batch, the agent's observations, the task and the
+condition): the rest must be the same in every evaluation of a study."""
+
+
+def eval_env_settings(env: dict) -> dict:
+    """The environment settings of an evaluation (its saved `config.env`) that every method shares: physics
+    solver and timing, perception, reward, termination, reset ranges, scene."""
+    return {k: v for k, v in env.items() if k not in EVAL_ENV_PER_JOB}
+
+
+def study_env_settings(cfg: StudyConfig) -> dict:
+    """The shared environment settings this code evaluates with (EnvConfig's defaults)."""
+    from newton_servo.config import EnvConfig, to_dict  # noqa: PLC0415
+
+    return eval_env_settings(json.loads(json.dumps(to_dict(EnvConfig(device=cfg.device)))))  # as saved (lists)
+
+
+def eval_is_current(cfg: StudyConfig, path: pathlib.Path) -> bool:
+    """The evaluation at `path` was made with the environment this code evaluates with (an older one, made
+    before a default changed, is evaluated again, so that every method of the study meets the same physics)."""
+    try:
+        return eval_env_settings(json.loads(path.read_text())["config"]["env"]) == study_env_settings(cfg)
+    except (ValueError, KeyError, TypeError):
+        return False
 
 
 def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
@@ -228,6 +257,8 @@ def eval_jobs(cfg: StudyConfig) -> list[tuple[str, str]]:
     for cond in CONDITIONS:
         if cond != "static":
             jobs += [(run_name(m, "full", s), cond) for m in SHIFT_METHODS for s in range(cfg.seeds)]
+        if cond in FOCAL_CONDITIONS:
+            jobs += [(run_name("direct", "no_depth", s), cond) for s in range(cfg.seeds)]
         jobs += [(k, cond) for k in ("classical2d", "classical3d")]
     return jobs
 
@@ -237,10 +268,11 @@ def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
 
 
 def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | None = None,
-                    classical_only: bool = False) -> tuple[float, int, int]:
-    """Every evaluation not yet on disk (of the classical controllers only, with `classical_only`), none
-    started once `deadline` has passed; one environment per observation variant is reused across agents.
-    Returns (wall-clock [s], evaluations done, evaluations left)."""
+                    classical_only: bool = False) -> tuple[float, int, int, int]:
+    """Every evaluation not yet on disk or made with other environment settings (of the classical controllers only,
+    with `classical_only`), none started once `deadline` has passed; one environment per observation variant is
+    reused across agents. Returns (wall-clock [s], evaluations done, evaluations left, of those done how many
+    replaced older ones)."""
     from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
     from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
@@ -248,13 +280,18 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
 
     t0 = time.time()
     check_finished_evals(cfg, classical_only)
-    todo = [(a, c) for a, c in eval_jobs(cfg)
-            if not eval_path(cfg, a, c).is_file() and (a in CLASSICAL or not classical_only)]
+    mine = [(a, c) for a, c in eval_jobs(cfg) if a in CLASSICAL or not classical_only]
+    todo = [(a, c) for a, c in mine if not eval_path(cfg, a, c).is_file()]
+    stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_is_current(cfg, eval_path(cfg, a, c))]
+    if stale and not quiet:
+        _log(f"{len(stale)} evaluations were made with other environment settings than this code's "
+             f"({_env_change(cfg, eval_path(cfg, *stale[0]))}): evaluating them again")
+    todo += stale
     envs: dict = {}
     deadline = deadline or Deadline()
     for i, (agent, cond) in enumerate(todo):
         if deadline.passed():
-            return time.time() - t0, i, len(todo) - i
+            return time.time() - t0, i, len(todo) - i, sum(j in stale for j in todo[:i])
         classical = agent in CLASSICAL
         obs = "full" if classical else agent.split("-")[1]
         runs, seed = eval_runs_and_seed(cfg, classical)
@@ -275,7 +312,26 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
             m = res["metrics"]
             _log(f"eval {i + 1}/{len(todo)} {agent} [{cond}]: reward {m['reward']['mean']:.2f}, "
                  f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
-    return time.time() - t0, len(todo), 0
+    return time.time() - t0, len(todo), 0, len(stale)
+
+
+def _env_change(cfg: StudyConfig, path: pathlib.Path) -> str:
+    """What differs between an evaluation's environment and this code's, as 'sim.solver xpbd -> semi_implicit'."""
+    try:
+        have = _flat(eval_env_settings(json.loads(path.read_text())["config"]["env"]))
+    except (ValueError, KeyError, TypeError):
+        return "no environment recorded"
+    want = _flat(study_env_settings(cfg))
+    diff = [f"{k} {have.get(k, '(none)')} -> {want.get(k, '(none)')}" for k in sorted(set(have) | set(want))
+            if have.get(k) != want.get(k)]
+    return ", ".join(diff[:3]) + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
 
 
 def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
@@ -335,7 +391,7 @@ def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pr
     process evaluates the classical controllers), adding each finished run to this call's part of the timing
     record as it finishes. Returns the number of runs left (not started or not finished)."""
     t0 = time.time()
-    part = {"runs": 0, "wall_s": 0.0, "per_run_s": [], "jobs": cfg.jobs, **_stamp(cfg)}
+    part = {"runs": 0, "wall_s": 0.0, "per_run_s": [], "jobs": cfg.jobs, **_stamp(cfg, t0)}
     lock = threading.Lock()
 
     def finished(wall: float) -> None:
@@ -345,6 +401,7 @@ def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pr
             part["runs"] += 1
             part["per_run_s"].append(wall)
             part["wall_s"] = time.time() - t0
+            part["ended"] = _clock(time.time())
             _write_timing(timing_path, timing)
 
     if cfg.jobs == 1:
@@ -403,18 +460,25 @@ def _stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
             signal.signal(s, handler)
 
 
-def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int], what: str = "") -> None:
+def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int, int], what: str = "") -> None:
     """Add one evaluation part (`run_evaluations`' result) to the timing record, if it evaluated anything."""
-    wall_s, done, _ = result
+    wall_s, done, _, replaced = result
     if done:
         timing.setdefault("eval_parts", []).append(
-            {"wall_s": wall_s, "evals": done, **_stamp(cfg), **({"what": what} if what else {})})
+            {"wall_s": wall_s, "evals": done, **_stamp(cfg, time.time() - wall_s), "ended": _clock(time.time()),
+             **({"what": what} if what else {}), **({"replaced": replaced} if replaced else {})})
 
 
-def _stamp(cfg: StudyConfig) -> dict:
-    """Where, when and with what code a part of the study ran (for its timing record)."""
-    return {"device": cfg.device, "card": card_name(cfg.device), "date": time.strftime("%Y-%m-%d %H:%M"),
-            "commit": short_revision()}
+def _stamp(cfg: StudyConfig, started: float) -> dict:
+    """Where, when (it started, UTC) and with what code a part of the study ran (for its timing record)."""
+    from newton_servo.bench import machine_name  # noqa: PLC0415
+
+    return {"device": cfg.device, "card": card_name(cfg.device), "machine": machine_name("cpu"),
+            "started": _clock(started), "commit": short_revision()}
+
+
+def _clock(t: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t))
 
 
 def card_name(device: str) -> str:

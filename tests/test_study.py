@@ -17,7 +17,7 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "2", "--budget", "768", "--num-envs", "32",
            "--episodes", "4", "--device", "cpu", "--out", str(out)]
     cfg = StudyConfig(out=str(out), seeds=2, episodes=4)
-    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0))[1:] == (0, len(eval_jobs(cfg)))  # none started late
+    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0))[1:3] == (0, len(eval_jobs(cfg)))  # none started late
     part = subprocess.run(cmd + ["--stop-after", "0.001"], cwd=repo_root, capture_output=True, text=True, timeout=600)
     assert part.returncode == 75, part.stdout[-2000:] + part.stderr[-2000:]  # stopped with work left
     assert "run the same command again to continue" in part.stdout and not (out / "REPORT.md").exists()
@@ -36,7 +36,8 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     runs = sorted(p.name for p in (out / "runs").iterdir() if p.is_dir())
     assert len(runs) == 2 * 4 + 2 * 3  # four curricula + three ablations, two seeds each
     evals = list((out / "evals").glob("*.json"))
-    assert len(evals) == 14 + 2 * 7 * 2 + 2 * 8  # static for all, 7 more conditions for direct/visual, classical
+    assert len(evals) == 14 + 2 * 7 * 2 + 2 * 2 + 2 * 8  # static for all, 7 more for direct/visual, 2 focal scales for
+    # No Depth, the classical controllers under all 8
     stamp = {p: p.stat().st_mtime_ns for p in evals}
     again = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
@@ -64,6 +65,26 @@ def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
     assert runio.short_revision() == "0123456789"
 
 
+def test_a_study_written_into_results_does_not_make_the_code_dirty(tmp_path, monkeypatch):
+    from newton_servo import runio  # noqa: PLC0415
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "REPORT.md").write_text("old\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    monkeypatch.setattr(runio, "REPO_ROOT", tmp_path)
+    (tmp_path / "results" / "REPORT.md").write_text("new\n")
+    (tmp_path / "results" / "table1.md").write_text("|\n")
+    assert runio.git_revision()["dirty"] is False  # the study's own outputs
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert runio.git_revision()["dirty"] is True  # a change to the code
+
+
 def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path):
     from newton_servo.runio import RunError, atomic_write_json
     from newton_servo.study import check_run_settings
@@ -84,6 +105,28 @@ def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path)
                       {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000}}, "metrics": {}})
     with pytest.raises(RunError, match="was evaluated with"):
         run_evaluations(cfg, quiet=True, classical_only=True)
+
+
+def test_evaluations_made_with_other_physics_are_evaluated_again(tmp_path):
+    """An evaluation from before a default changed (here the solver) is stale: the study evaluates it again, so that
+    every method meets the same environment; one made with this code's settings is kept."""
+    from newton_servo.config import EnvConfig, to_dict
+    from newton_servo.runio import atomic_write_json
+    from newton_servo.study import _env_change, eval_is_current, eval_path
+
+    cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=4)
+    env = to_dict(EnvConfig(device="cpu"))
+    classical = [(a, c) for a, c in eval_jobs(cfg) if a.startswith("classical")]
+    for a, c in classical:
+        atomic_write_json(eval_path(cfg, a, c), {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000},
+                                                            "env": {**env, "num_envs": 4, "obs": "full"}}})
+    assert all(eval_is_current(cfg, eval_path(cfg, a, c)) for a, c in classical)
+    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0), classical_only=True)[1:3] == (0, 0)  # all kept
+    stale = eval_path(cfg, *classical[3])
+    atomic_write_json(stale, {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000},
+                                         "env": {**env, "sim": {**env["sim"], "solver": "xpbd"}}}})
+    assert not eval_is_current(cfg, stale) and _env_change(cfg, stale) == "sim.solver xpbd -> semi_implicit"
+    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0), classical_only=True)[1:3] == (0, 1)  # one to redo
 
 
 def test_a_signal_stops_the_study_and_reaches_its_training_processes():
@@ -118,7 +161,7 @@ def test_welch_and_the_verdict_rules():
     import numpy as np
     from scipy import stats
 
-    from newton_servo.study_report import verdict, welch
+    from newton_servo.study_stats import tost, verdict, welch
 
     a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 4.0, 6.0, 9.0])
     assert welch(a, b) == pytest.approx(stats.ttest_ind(a, b, equal_var=False).pvalue)
@@ -127,6 +170,12 @@ def test_welch_and_the_verdict_rules():
     assert welch(np.ones(3), np.zeros(3)) == 0.0 and welch(np.ones(3), np.ones(3)) == 1.0
     assert verdict(True, 0.01) == "holds" and verdict(False, 0.5) == "does not hold"
     assert verdict(True, 0.01, float("nan")).startswith("inconclusive")
+    x = np.array([0.3, -0.2, 0.5, 0.1, 0.4])  # TOST: the larger of the two one-sided p-values
+    p_low = stats.ttest_1samp(x, -1.0, alternative="greater").pvalue
+    p_high = stats.ttest_1samp(x, 1.0, alternative="less").pvalue
+    assert tost(x, 1.0) == pytest.approx(max(p_low, p_high)) and tost(x, 1.0) < 0.05
+    assert tost(x + 3.0, 1.0) > 0.5 and tost(x, 0.05) > 0.05  # far outside, or a margin too tight to show
+    assert np.isnan(tost(np.array([0.1]), 1.0)) and tost(np.zeros(3), 1.0) == 0.0 and tost(np.full(3, 2.0), 1.0) == 1.0
 
 
 def test_tables_escape_pipes_and_write_numeric_csv():
@@ -135,15 +184,16 @@ def test_tables_escape_pipes_and_write_numeric_csv():
 
     import numpy as np
 
-    from newton_servo.study_report import Stat, pct, table
+    from newton_servo.study_stats import Stat, pct, table
 
     md, text = table(["method", "|dR|", "reward"], [["A|B", pct(np.array([1.0, 3.0])), Stat.of(np.array([2.0]), 2)]])
     header, row = md.splitlines()[0], md.splitlines()[2]
     assert header.count("|") - header.count("\\|") == 4 and row.count("|") - row.count("\\|") == 4  # 3 cells each
-    assert "+2.00% +- 1.41" in row and "2.00 +- 0.00" in row
+    assert "+2.00 +- 1.41 %" in row and "2.00 (1 run)" in row  # a change's std in points; one run has none
     rows = list(csv.reader(io.StringIO(text)))
     assert rows[0] == ["method", "|dR| mean", "|dR| std", "reward mean", "reward std"]
-    assert rows[1][0] == "A|B" and [float(x) for x in rows[1][1:]] == pytest.approx([2.0, np.sqrt(2), 2.0, 0.0])
+    assert rows[1][0] == "A|B" and [float(x) for x in rows[1][1:4]] == pytest.approx([2.0, np.sqrt(2), 2.0])
+    assert rows[1][4] == ""  # no std of one run
     # a run whose metric is undefined (NaN) is left out, and the cell says so
     assert str(Stat.of(np.array([1.0, np.nan, 3.0]), 1)) == "2.0 +- 1.4 (2 of 3 runs)"
     assert str(Stat.of(np.array([np.nan, np.nan]), 1)) == "n/a"
