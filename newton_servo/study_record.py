@@ -20,7 +20,7 @@ def run_commits(cfg: StudyConfig) -> str:
         except (OSError, ValueError, KeyError, TypeError):
             key = ("unrecorded", False)
         counts[key] = counts.get(key, 0) + 1
-    return ", ".join(f"{c} ({n} run{'s' * (n > 1)}{', with uncommitted changes' if dirty else ''})"
+    return ", ".join(f"{c} ({n} run{'s' * (n > 1)}{', recorded as made with uncommitted changes' if dirty else ''})"
                      for (c, dirty), n in sorted(counts.items()))
 
 

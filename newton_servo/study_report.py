@@ -165,15 +165,14 @@ def _section(title: str, name: str, tables: dict) -> list[str]:
 
 
 def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
-    commits = sorted({p["commit"] for p in timing.get("train_parts", []) + timing.get("eval_parts", [])
-                      if p.get("commit")})
+    eval_commits = sorted({p.get("commit") or "an unrecorded commit" for p in timing.get("eval_parts", [])})
     train_env, eval_env, shared = environments(cfg)
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
         "",
         f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `scripts/reproduce.py` at commit "
-        f"{short_revision()}" + (f"; the parts of the study were made at commit {', '.join(commits)}" if commits else "")
-        + f". Training runs made at {run_commits(cfg)}.",
+        f"{short_revision()}. Training runs made at commit {run_commits(cfg)}; evaluations made at commit "
+        f"{', '.join(eval_commits) or '(none recorded)'}.",
         "",
         f"- Machine: {machines(timing)}; this report made with Python {platform.python_version()}.",
         f"- Budget: {cfg.budget_env_steps:,} env-steps per training run ({cfg.num_envs:,} environments"

@@ -51,7 +51,10 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert len(side) == 1 and side[0]["evals"] == 2 * 8  # every classical evaluation ran beside the training
     assert "alongside the training" in report and "2 at once" in report
     commits = {p["commit"] for p in timing["train_parts"] + timing["eval_parts"]}
-    assert len(commits) == 1 and f"made at commit {commits.pop()}" in report  # each part says what code made it
+    assert len(commits) == 1  # each part says what code made it, and so does the report
+    commit = commits.pop()
+    assert f"Training runs made at commit {commit.split('+')[0]} (14 runs" in report  # '+dirty' said in words there
+    assert f"evaluations made at commit {commit}" in report
 
 
 def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
