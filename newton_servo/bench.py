@@ -90,12 +90,13 @@ def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver:
 def run_bench(device: str, counts=None, modes=("physics", "rasterised", "raytraced", "rasterised+policy"),
               min_s: float = 2.0, solver: str = "semi_implicit", raytrace_counts=None, progress=print) -> list[dict]:
     cuda = device.startswith("cuda")
+    policy_counts = (4096,) if not counts else (min(counts),)  # the training size, unless counts were chosen
     counts = counts or (CUDA_COUNTS if cuda else CPU_COUNTS)
     raytrace_counts = raytrace_counts or (CUDA_RAYTRACE_COUNTS if cuda else tuple(c for c in counts if c <= 256))
     rows = []
     for mode in modes:
         if mode == "rasterised+policy":
-            mode_counts = (4096,)
+            mode_counts = policy_counts
         elif mode == "raytraced":
             mode_counts = raytrace_counts
         else:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import platform
+
 from newton_servo.cli import ArgumentParser, positive_float, positive_int, run_main
 
 MODES = ("physics", "rasterised", "raytraced", "rasterised+policy")
@@ -27,7 +29,8 @@ def main(argv: list[str]) -> int:
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True))
     if args.json:
-        atomic_write_json(args.json, {"machine": machine, "device": device, "rows": rows})
+        atomic_write_json(args.json, {"machine": machine, "device": device, "seconds_per_point": args.seconds,
+                                      "solver": args.solver, "python": platform.python_version(), "rows": rows})
     print(format_rows(rows, machine))
     return 0
 

@@ -54,7 +54,7 @@ def environments(cfg: StudyConfig) -> tuple[str, str, bool]:
 
 def _where(p: dict) -> str:
     card = p.get("card", p["device"])
-    host = p.get("machine", "host not recorded")
+    host = p.get("machine", "CPU not recorded")
     return f"{p['device']}" + (f" ({card})" if card != p["device"] else "") + f", {host}"
 
 
@@ -97,4 +97,4 @@ def machines(timing: dict) -> str:
     cards = sorted({p.get("card", p["device"]) for p in parts if p["device"].startswith("cuda")})
     hosts = sorted({p["machine"] for p in parts if p.get("machine")})
     text = f"GPU {', '.join(cards)}" if cards else "CPU only (no GPU)"
-    return text + (f"; host {', '.join(hosts)}" if hosts else "")
+    return text + (f"; CPU {', '.join(hosts)}" if hosts else "")
