@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import sys
 
 import torch
 from tensordict import TensorDict
@@ -81,13 +82,13 @@ def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
     if not path.is_file():
         if given:
             raise RunError(f"gains file not found: {path}")
-        return ServoGains()
+        return _untuned(kind, f"{path} is missing")
     try:
         data = json.loads(path.read_text())
         if kind not in data:
             if given:
                 raise RunError(f"{path} holds no gains for {kind} (it has: {', '.join(data) or 'none'})")
-            return ServoGains()
+            return _untuned(kind, f"{path} holds none for it")
         values = data[kind]["gains"]
         if not isinstance(values, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                    for v in values.values()):
@@ -95,6 +96,12 @@ def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
         return ServoGains(**values)
     except (ValueError, KeyError, TypeError) as exc:
         raise RunError(f"{path}: no usable gains for {kind} ({exc})") from None
+
+
+def _untuned(kind: str, why: str) -> ServoGains:
+    """The hand-set gains, said aloud: numbers made with them are not the tuned controller's."""
+    print(f"[newton-servo] warning: no tuned gains for {kind} ({why}); using the hand-set defaults", file=sys.stderr)
+    return ServoGains()
 
 
 def make_classical(kind: str, env, gains: ServoGains | None = None, gain_matrix=None) -> ClassicalAgent:

@@ -178,7 +178,7 @@ class EnvConfig:
     seed: int = 0
     obs: ObsVariant = "full"
     privileged_critic: bool = True
-    """The critic also sees the target in the body frame, the true depth and visibility."""
+    """The critic also sees the target in the body frame, the noise-free cue depth and visibility."""
     sim: SimConfig = field(default_factory=SimConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)

@@ -34,7 +34,8 @@ POLICY_COLUMNS = {
 }
 """Which of the 12 observation entries [v_b, omega_b, g_b, u, v, d] each variant keeps (SPEC 3)."""
 PRIVILEGED_DIM = 5
-"""Critic extras: target position in the body frame (3), true normalised depth, visibility."""
+"""Critic extras: target position in the body frame (3, known even when the target is out of view), the
+noise-free normalised cue depth (0 when not visible) and visibility."""
 
 LOG_RING = 256
 """Steps whose `extras["log"]` snapshots stay valid (more than any rollout length rsl-rl is run with)."""

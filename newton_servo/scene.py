@@ -262,6 +262,11 @@ def read_scene(path: str | pathlib.Path, drone_prim: str, camera_prim: str, targ
         raise SceneError(f"{path}: thrust-to-weight ratio {ttw} must exceed 1 to hover")
     if min(width, height) <= 0 or min(focal, h_ap, v_ap) <= 0.0:
         raise SceneError(f"{path}: camera {camera_prim} needs a positive resolution, focal length and apertures")
+    offsets = (cam.GetHorizontalApertureOffsetAttr().Get() or 0.0, cam.GetVerticalApertureOffsetAttr().Get() or 0.0)
+    if any(abs(float(o)) > 1e-9 for o in offsets):  # the cue kernels put the principal point at the image centre
+        raise SceneError(f"{path}: camera {camera_prim} has aperture offsets {offsets}; the principal point must be "
+                         "at the image centre (offsets 0)")
+    _require_z_up_gravity(stage, path, UsdGeom, UsdPhysics)
 
     time = Usd.TimeCode.Default()
     cam_w = UsdGeom.Xformable(cam_prim).ComputeLocalToWorldTransform(time)
@@ -280,6 +285,23 @@ def read_scene(path: str | pathlib.Path, drone_prim: str, camera_prim: str, targ
         mount_quat_b=(float(imag[0]), float(imag[1]), float(imag[2]), float(rot.GetReal())),
     )
     return SceneInfo(path=str(path), thrust_to_weight=ttw, camera=mount)
+
+
+def _require_z_up_gravity(stage, path, UsdGeom, UsdPhysics) -> None:
+    """The body-state and termination kernels take gravity along world -z: refuse a scene whose physics scene
+    points it elsewhere (a zero direction means 'down the stage's up axis', which must then be Z)."""
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdPhysics.Scene):
+            continue
+        d = UsdPhysics.Scene(prim).GetGravityDirectionAttr().Get()
+        d = (0.0, 0.0, 0.0) if d is None else tuple(float(x) for x in d)
+        if d == (0.0, 0.0, 0.0):
+            if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
+                raise SceneError(f"{path}: the stage's up axis is {UsdGeom.GetStageUpAxis(stage)}; scenes must be Z-up")
+            continue
+        n = sum(x * x for x in d) ** 0.5
+        if abs(d[0]) / n > 1e-6 or abs(d[1]) / n > 1e-6 or d[2] >= 0:
+            raise SceneError(f"{path}: {prim.GetPath()} points gravity along {d}; scenes must have gravity along -z")
 
 
 def ensure_default_scene(path: str | pathlib.Path) -> None:

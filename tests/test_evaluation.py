@@ -194,3 +194,15 @@ def test_checkpoint_with_wrong_observation_size_is_refused(tmp_path, repo_root):
                 cwd=repo_root)
     assert r.returncode == 2
     assert "11D" in r.stderr and "12D" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_missing_tuned_gains_fall_back_aloud(tmp_path, monkeypatch, capsys):
+    from newton_servo import agents
+    from newton_servo.controllers import ServoGains
+
+    monkeypatch.setattr(agents, "DEFAULT_GAINS", tmp_path / "none.json")
+    assert agents.load_gains("classical2d") == ServoGains()
+    assert "no tuned gains for classical2d" in capsys.readouterr().err
+    (tmp_path / "none.json").write_text('{"classical3d": {"gains": {}}}')
+    agents.load_gains("classical2d")
+    assert "holds none for it" in capsys.readouterr().err

@@ -75,3 +75,22 @@ def test_achromatic_target_is_refused(tmp_path):
     cfg = replace(EnvConfig(num_envs=1), scene=SceneConfig(usd_path=str(path)))
     with pytest.raises(SceneError, match="chromatic"):
         build_servo_model(cfg)
+
+
+@pytest.mark.parametrize("edit, match", [("offset", "aperture offsets"), ("gravity", "gravity along -z")])
+def test_scenes_the_kernels_cannot_model_are_refused(tmp_path, edit, match):
+    """An off-centre principal point or gravity not along -z would be silently wrong in the cue and body-state
+    kernels: such a scene is refused by name."""
+    path = tmp_path / "scene.usda"
+    author_scene(SceneSpec(), path)
+    from pxr import Gf, Usd, UsdGeom, UsdPhysics
+
+    stage = Usd.Stage.Open(str(path))
+    if edit == "offset":
+        UsdGeom.Camera(stage.GetPrimAtPath(PRIMS[1])).CreateHorizontalApertureOffsetAttr(2.0)
+    else:
+        scene = next(UsdPhysics.Scene(p) for p in stage.Traverse() if p.IsA(UsdPhysics.Scene))
+        scene.GetGravityDirectionAttr().Set(Gf.Vec3f(0.0, -1.0, 0.0))
+    stage.GetRootLayer().Save()
+    with pytest.raises(SceneError, match=match):
+        read_scene(path, *PRIMS)
