@@ -158,6 +158,12 @@ def eval_is_current(cfg: StudyConfig, path: pathlib.Path) -> bool:
         return False
 
 
+def eval_done(cfg: StudyConfig, agent: str, cond: str) -> bool:
+    """On disk and made in this code's environment."""
+    path = eval_path(cfg, agent, cond)
+    return path.is_file() and eval_is_current(cfg, path)
+
+
 def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
     """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
     from newton_servo.runio import RunError  # noqa: PLC0415
@@ -282,7 +288,7 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
     check_finished_evals(cfg, classical_only)
     mine = [(a, c) for a, c in eval_jobs(cfg) if a in CLASSICAL or not classical_only]
     todo = [(a, c) for a, c in mine if not eval_path(cfg, a, c).is_file()]
-    stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_is_current(cfg, eval_path(cfg, a, c))]
+    stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_done(cfg, a, c)]
     if stale and not quiet:
         _log(f"{len(stale)} evaluations were made with other environment settings than this code's "
              f"({_env_change(cfg, eval_path(cfg, *stale[0]))}): evaluating them again")
@@ -376,7 +382,7 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
         if not train_left:  # the learned policies can be evaluated only once every run is trained
             _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
         _write_timing(timing_path, timing)
-    left = {"train": train_left, "eval": sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg)),
+    left = {"train": train_left, "eval": sum(not eval_done(cfg, a, c) for a, c in eval_jobs(cfg)),
             "why": "signal" if deadline.stop.is_set() else "time"}
     if left["train"] or left["eval"]:
         _log(f"stopped {'on a signal' if left['why'] == 'signal' else 'at the time limit'}: {left['train']} training "

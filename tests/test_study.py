@@ -115,7 +115,7 @@ def test_evaluations_made_with_other_physics_are_evaluated_again(tmp_path):
     every method meets the same environment; one made with this code's settings is kept."""
     from newton_servo.config import EnvConfig, to_dict
     from newton_servo.runio import atomic_write_json
-    from newton_servo.study import _env_change, eval_is_current, eval_path
+    from newton_servo.study import _env_change, eval_done, eval_is_current, eval_path
 
     cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=4)
     env = to_dict(EnvConfig(device="cpu"))
@@ -129,6 +129,7 @@ def test_evaluations_made_with_other_physics_are_evaluated_again(tmp_path):
     atomic_write_json(stale, {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000},
                                          "env": {**env, "sim": {**env["sim"], "solver": "xpbd"}}}})
     assert not eval_is_current(cfg, stale) and _env_change(cfg, stale) == "sim.solver xpbd -> semi_implicit"
+    assert not eval_done(cfg, *classical[3]) and eval_done(cfg, *classical[2])  # a stale one counts as work left
     assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0), classical_only=True)[1:3] == (0, 1)  # one to redo
 
 
