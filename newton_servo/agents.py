@@ -98,9 +98,16 @@ def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
         raise RunError(f"{path}: no usable gains for {kind} ({exc})") from None
 
 
+_WARNED: set = set()
+
+
 def _untuned(kind: str, why: str) -> ServoGains:
-    """The hand-set gains, said aloud: numbers made with them are not the tuned controller's."""
-    print(f"[newton-servo] warning: no tuned gains for {kind} ({why}); using the hand-set defaults", file=sys.stderr)
+    """The hand-set gains, said aloud (once per process and reason): numbers made with them are not the tuned
+    controller's."""
+    if (kind, why) not in _WARNED:
+        _WARNED.add((kind, why))
+        print(f"[newton-servo] warning: no tuned gains for {kind} ({why}); using the hand-set defaults",
+              file=sys.stderr)
     return ServoGains()
 
 

@@ -288,16 +288,16 @@ def read_scene(path: str | pathlib.Path, drone_prim: str, camera_prim: str, targ
 
 
 def _require_z_up_gravity(stage, path, UsdGeom, UsdPhysics) -> None:
-    """The body-state and termination kernels take gravity along world -z: refuse a scene whose physics scene
-    points it elsewhere (a zero direction means 'down the stage's up axis', which must then be Z)."""
+    """The body-state and termination kernels take gravity along world -z: refuse a stage that is not Z-up or
+    whose physics scene points gravity elsewhere."""
+    if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
+        raise SceneError(f"{path}: the stage's up axis is {UsdGeom.GetStageUpAxis(stage)}; scenes must be Z-up")
     for prim in stage.Traverse():
         if not prim.IsA(UsdPhysics.Scene):
             continue
         d = UsdPhysics.Scene(prim).GetGravityDirectionAttr().Get()
         d = (0.0, 0.0, 0.0) if d is None else tuple(float(x) for x in d)
-        if d == (0.0, 0.0, 0.0):
-            if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
-                raise SceneError(f"{path}: the stage's up axis is {UsdGeom.GetStageUpAxis(stage)}; scenes must be Z-up")
+        if d == (0.0, 0.0, 0.0):  # 'down the up axis', which is Z
             continue
         n = sum(x * x for x in d) ** 0.5
         if abs(d[0]) / n > 1e-6 or abs(d[1]) / n > 1e-6 or d[2] >= 0:

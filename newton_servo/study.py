@@ -29,7 +29,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 from newton_servo.config import REPO_ROOT, ConditionsConfig
-from newton_servo.runio import short_revision
+from newton_servo.runio import git_revision, short_revision
 
 CURRICULA = ("direct", "visual", "dynamics", "joint")
 ABLATIONS = ("full", "no_depth", "no_proprio", "state_only")
@@ -131,37 +131,13 @@ def check_finished_evals(cfg: StudyConfig, classical_only: bool = False) -> None
             check_eval_settings(cfg, eval_path(cfg, agent, cond), *eval_runs_and_seed(cfg, agent in CLASSICAL))
 
 
-EVAL_ENV_PER_JOB = ("device", "num_envs", "obs", "task", "conditions")
-"""Environment fields an evaluation sets itself (device and batch, the agent's observations, the task and the
-condition): the rest must be the same in every evaluation of a study."""
-
-
-def eval_env_settings(env: dict) -> dict:
-    """The environment settings of an evaluation (its saved `config.env`) that every method shares: physics
-    solver and timing, perception, reward, termination, reset ranges, scene."""
-    return {k: v for k, v in env.items() if k not in EVAL_ENV_PER_JOB}
-
-
-def study_env_settings(cfg: StudyConfig) -> dict:
-    """The shared environment settings this code evaluates with (EnvConfig's defaults)."""
-    from newton_servo.config import EnvConfig, to_dict  # noqa: PLC0415
-
-    return eval_env_settings(json.loads(json.dumps(to_dict(EnvConfig(device=cfg.device)))))  # as saved (lists)
-
-
-def eval_is_current(cfg: StudyConfig, path: pathlib.Path) -> bool:
-    """The evaluation at `path` was made with the environment this code evaluates with (an older one, made
-    before a default changed, is evaluated again, so that every method of the study meets the same physics)."""
-    try:
-        return eval_env_settings(json.loads(path.read_text())["config"]["env"]) == study_env_settings(cfg)
-    except (ValueError, KeyError, TypeError):
-        return False
-
-
 def eval_done(cfg: StudyConfig, agent: str, cond: str) -> bool:
-    """On disk and made in this code's environment."""
+    """On disk and made in the environment this code evaluates with (an older one, made before a default changed,
+    is evaluated again, so that every method of the study meets the same physics)."""
+    from newton_servo.eval_env import current_settings, saved_settings  # noqa: PLC0415
+
     path = eval_path(cfg, agent, cond)
-    return path.is_file() and eval_is_current(cfg, path)
+    return path.is_file() and saved_settings(path) == current_settings(cfg.device)
 
 
 def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
@@ -290,8 +266,11 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
     todo = [(a, c) for a, c in mine if not eval_path(cfg, a, c).is_file()]
     stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_done(cfg, a, c)]
     if stale and not quiet:
-        _log(f"{len(stale)} evaluations were made with other environment settings than this code's "
-             f"({_env_change(cfg, eval_path(cfg, *stale[0]))}): evaluating them again")
+        from newton_servo.eval_env import current_settings, differences, saved_settings  # noqa: PLC0415
+
+        change = differences(saved_settings(eval_path(cfg, *stale[0])), current_settings(cfg.device))
+        _log(f"{len(stale)} evaluations were made with other environment settings than this code's ({change}): "
+             "evaluating them again")
     todo += stale
     envs: dict = {}
     deadline = deadline or Deadline()
@@ -313,31 +292,13 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
             envs[obs] = _eval_env(env_cfg, ecfg)
         res = evaluate_agent(make, env_cfg, ecfg, label=agent, progress=False, env=envs[obs])
         res["condition"] = cond
+        res["git"] = git_revision()  # the code that made it, as a training run records
         atomic_write_json(eval_path(cfg, agent, cond), res)
         if not quiet:
             m = res["metrics"]
             _log(f"eval {i + 1}/{len(todo)} {agent} [{cond}]: reward {m['reward']['mean']:.2f}, "
                  f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
     return time.time() - t0, len(todo), 0, len(stale)
-
-
-def _env_change(cfg: StudyConfig, path: pathlib.Path) -> str:
-    """What differs between an evaluation's environment and this code's, as 'sim.solver xpbd -> semi_implicit'."""
-    try:
-        have = _flat(eval_env_settings(json.loads(path.read_text())["config"]["env"]))
-    except (ValueError, KeyError, TypeError):
-        return "no environment recorded"
-    want = _flat(study_env_settings(cfg))
-    diff = [f"{k} {have.get(k, '(none)')} -> {want.get(k, '(none)')}" for k in sorted(set(have) | set(want))
-            if have.get(k) != want.get(k)]
-    return ", ".join(diff[:3]) + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
 
 
 def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:

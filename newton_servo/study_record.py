@@ -5,23 +5,39 @@ from __future__ import annotations
 import json
 import pathlib
 
-from newton_servo.study import BESIDE_TRAINING, StudyConfig, eval_env_settings, eval_jobs, eval_path, run_name, \
-    training_jobs
+from newton_servo.eval_env import shared_settings
+from newton_servo.study import BESIDE_TRAINING, StudyConfig, eval_jobs, eval_path, run_name, training_jobs
+
+
+def _commits(records: list[dict | None], what: str) -> str:
+    """'abc1234567 (30 runs), def... (5 runs, ...)' from saved {"commit", "dirty"} records (None: not recorded)."""
+    counts: dict[tuple[str, bool], int] = {}
+    for git in records:
+        key = (git["commit"][:10], bool(git.get("dirty"))) if git else ("unrecorded", False)
+        counts[key] = counts.get(key, 0) + 1
+    return ", ".join(f"{c} ({n} {what}{'s' * (n > 1)}{', recorded as made with uncommitted changes' if dirty else ''})"
+                     for (c, dirty), n in sorted(counts.items()))
+
+
+def _load(path: pathlib.Path, *keys):
+    try:
+        data = json.loads(path.read_text())
+        for k in keys:
+            data = data[k]
+        return data
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def run_commits(cfg: StudyConfig) -> str:
-    """The commits the training runs were made at, as 'abc1234567 (30 runs), def... (5 runs, uncommitted changes)'."""
-    counts: dict[tuple[str, bool], int] = {}
-    for job in training_jobs(cfg):
-        path = pathlib.Path(cfg.out) / "runs" / run_name(*job) / "config.json"
-        try:
-            git = json.loads(path.read_text())["git"]
-            key = (git["commit"][:10], bool(git.get("dirty")))
-        except (OSError, ValueError, KeyError, TypeError):
-            key = ("unrecorded", False)
-        counts[key] = counts.get(key, 0) + 1
-    return ", ".join(f"{c} ({n} run{'s' * (n > 1)}{', recorded as made with uncommitted changes' if dirty else ''})"
-                     for (c, dirty), n in sorted(counts.items()))
+    """The commits the training runs were made at."""
+    return _commits([_load(pathlib.Path(cfg.out) / "runs" / run_name(*j) / "config.json", "git")
+                     for j in training_jobs(cfg)], "run")
+
+
+def eval_commits(cfg: StudyConfig) -> str:
+    """The commits the evaluations on disk were made at (older ones did not record it)."""
+    return _commits([_load(eval_path(cfg, a, c), "git") for a, c in eval_jobs(cfg)], "evaluation")
 
 
 def physics(env: dict) -> str:
@@ -33,21 +49,18 @@ def physics(env: dict) -> str:
 
 def environments(cfg: StudyConfig) -> tuple[str, str, bool]:
     """(training physics, evaluation physics, whether every evaluation shares one environment): each as the
-    distinct settings found with how many runs or evaluations used them."""
+    distinct settings found, with how many runs or evaluations used them where there are several."""
     train: dict[str, int] = {}
     for job in training_jobs(cfg):
-        path = pathlib.Path(cfg.out) / "runs" / run_name(*job) / "config.json"
-        try:
-            key = physics(json.loads(path.read_text())["train"]["env"])
-        except (OSError, ValueError, KeyError, TypeError):
-            key = "unrecorded"
+        env = _load(pathlib.Path(cfg.out) / "runs" / run_name(*job) / "config.json", "train", "env")
+        key = physics(env) if env else "unrecorded"
         train[key] = train.get(key, 0) + 1
     evals: dict[str, int] = {}
     shared = set()
     for agent, cond in eval_jobs(cfg):
-        env = json.loads(eval_path(cfg, agent, cond).read_text())["config"]["env"]
+        env = _load(eval_path(cfg, agent, cond), "config", "env") or {}
         evals[physics(env)] = evals.get(physics(env), 0) + 1
-        shared.add(json.dumps(eval_env_settings(env), sort_keys=True))
+        shared.add(json.dumps(shared_settings(env), sort_keys=True))
     fmt = lambda d, what: "; ".join(f"{k} ({n} {what})" if len(d) > 1 else k for k, n in d.items())  # noqa: E731
     return fmt(train, "runs"), fmt(evals, "evaluations"), len(shared) == 1
 
@@ -61,8 +74,8 @@ def _where(p: dict) -> str:
 def _when(p: dict) -> str:
     if "started" in p:
         span = p["started"] + (f" to {p['ended'][11:]}" if p.get("ended") else "")
-    else:  # parts recorded before start and end were
-        span = f"recorded {p.get('date', '?')}"
+    else:  # older code stamped one time: a training part at its start, an evaluation part at its end
+        span = f"{'started' if 'runs' in p else 'ended'} {p.get('date', '?')}"
     return span + (f", commit {p['commit']}" if p.get("commit") else "")
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from newton_servo.runio import atomic_write_bytes, atomic_write_text, read_curves, short_revision
 from newton_servo.study import ABLATIONS, CURRICULA, StudyConfig, run_name
 from newton_servo.study_claims import INTRINSICS_METHODS, NAMES, claims, convergence
-from newton_servo.study_record import environments, machines, parts_table, run_commits, wall_clock
+from newton_servo.study_record import environments, eval_commits, machines, parts_table, run_commits, wall_clock
 from newton_servo.study_stats import ALPHA, delta, delta_pct, md_cell, md_table, ms, pct, percent, run_values, \
     signed, table
 
@@ -124,9 +124,11 @@ def plot_curves(cfg: StudyConfig, path: pathlib.Path) -> None:
     panels = [("Episode_Reward/total", "(a) episodic reward"), ("Metrics/episode_length", "(b) episode length"),
               ("Metrics/success", "(c) successful-step rate"), ("Metrics/center_error", "(d) centre error")]
     fig, axes = plt.subplots(1, 4, figsize=(18, 4))
+    counts = set()
     for c in CURRICULA:
         runs = [read_curves(pathlib.Path(cfg.out) / "runs" / run_name(c, "full", s)) for s in range(cfg.seeds)]
         runs = [r for r in runs if r]
+        counts.add(len(runs))
         if not runs:
             continue
         n = min(len(r) for r in runs)
@@ -139,7 +141,8 @@ def plot_curves(cfg: StudyConfig, path: pathlib.Path) -> None:
             ax.set_title(title)
             ax.set_xlabel("env-steps [M]")
     axes[0].legend()
-    fig.suptitle(f"Equal-budget training, mean and one std over {cfg.seeds} seeds (each curriculum on its own task)")
+    seeds = f"{max(counts)}" if len(counts) == 1 else f"{min(counts)}-{max(counts)}"
+    fig.suptitle(f"Equal-budget training, mean and one std over {seeds} seeds (each curriculum on its own task)")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -165,22 +168,23 @@ def _section(title: str, name: str, tables: dict) -> list[str]:
 
 
 def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
-    eval_commits = sorted({p.get("commit") or "an unrecorded commit" for p in timing.get("eval_parts", [])})
     train_env, eval_env, shared = environments(cfg)
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
         "",
         f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `scripts/reproduce.py` at commit "
         f"{short_revision()}. Training runs made at commit {run_commits(cfg)}; evaluations made at commit "
-        f"{', '.join(eval_commits) or '(none recorded)'}.",
+        f"{eval_commits(cfg)}.",
         "",
         f"- Machine: {machines(timing)}; this report made with Python {platform.python_version()}.",
         f"- Budget: {cfg.budget_env_steps:,} env-steps per training run ({cfg.num_envs:,} environments"
         + ("; SPEC 5's PPO uses 4,096" if cfg.num_envs != 4096 else "")
         + f"), the same for every curriculum and variant; {cfg.seeds} seeds; {cfg.episodes} episodes per evaluation run.",
         f"- Physics: training {train_env}; evaluation {eval_env}, "
-        + ("the same environment for every method." if shared else
-           "**not the same environment for every evaluation**: compare across methods with care."),
+        + ("the same environment for every method" if shared else
+           "**not the same environment for every evaluation**: compare across methods with care")
+        + ("." if train_env == eval_env else
+           "; the policies are evaluated in other physics than they were trained in."),
         f"- Wall-clock: {wall_clock(timing)}; the parts are listed at the end.",
         "- Convergence (SPEC 5 asks for the smallest budget at which Direct PPO converges; this study ran one "
         "budget): " + convergence(cfg) + ".",
@@ -206,6 +210,6 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
     lines += ["## The paper's claims, checked in our runs", "", "| claim | verdict | numbers |", "|---|---|---|"]
     lines += [f"| {md_cell(c)} | {md_cell(v)} | {md_cell(e)} |" for c, v, e in verdicts]
     lines += ["", "## Per-seed static results (reward / success / survival)", "",
-              "A mean +- std over five seeds hides a seed that failed to learn; here is each one.", "",
+              f"A mean +- std over {cfg.seeds} seeds hides a seed that failed to learn; here is each one.", "",
               per_seed_table(cfg), "", "## Parts of the study", "", parts_table(timing), ""]
     return "\n".join(lines)

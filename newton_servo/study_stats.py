@@ -87,7 +87,7 @@ class Stat:
         kept = self.total - self.dropped
         text = self.fmt.format(m=self.mean, d=self.digits)
         if kept == 1:
-            return f"{text}{self.unit} (1 run)"
+            return f"{text}{self.unit} ({'1 run' if self.total == 1 else f'1 of {self.total} runs'})"
         return with_runs_kept(f"{text} +- {self.std:.{self.digits}f}{self.unit}", kept, self.total)
 
 
@@ -137,11 +137,29 @@ def tost(x, margin: float) -> float:
     return float(max(stats.t.sf((m + margin) / se, df), stats.t.cdf((m - margin) / se, df)))
 
 
-def verdict(holds: bool, *p_values: float) -> str:
-    """'holds' / 'does not hold', or 'inconclusive' where a test had too few finite runs (p is NaN)."""
+def exceeds(x, margin: float) -> float:
+    """One-sided p-value that the mean of `x` lies beyond +-`margin` on the side of its sign (below ALPHA: the
+    runs show the change to be larger than the margin); NaN with fewer than two finite runs."""
+    from scipy import stats  # noqa: PLC0415
+
+    x = finite(x)
+    if x.size < 2:
+        return math.nan
+    m, s = abs(float(x.mean())), float(x.std(ddof=1))
+    if np.isclose(s, 0.0):
+        return 0.0 if m > margin else 1.0
+    return float(stats.t.sf((m - margin) / (s / math.sqrt(x.size)), x.size - 1))
+
+
+HOLDS, CONTRADICTED, NOT_SHOWN = "holds", "contradicted", "not shown"
+
+
+def verdict(holds: bool, contradicted: bool, *p_values: float) -> str:
+    """'holds' (the runs show it), 'contradicted' (they show the opposite) or 'not shown' (neither at ALPHA), or
+    'inconclusive' where a test had too few finite runs (p is NaN)."""
     if any(p != p for p in p_values):
         return "inconclusive (fewer than 2 finite runs)"
-    return "holds" if holds else "does not hold"
+    return HOLDS if holds else CONTRADICTED if contradicted else NOT_SHOWN
 
 
 def md_cell(value) -> str:

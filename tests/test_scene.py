@@ -77,7 +77,8 @@ def test_achromatic_target_is_refused(tmp_path):
         build_servo_model(cfg)
 
 
-@pytest.mark.parametrize("edit, match", [("offset", "aperture offsets"), ("gravity", "gravity along -z")])
+@pytest.mark.parametrize("edit, match", [("offset", "aperture offsets"), ("gravity", "gravity along -z"),
+                                         ("y_up", "must be Z-up")])
 def test_scenes_the_kernels_cannot_model_are_refused(tmp_path, edit, match):
     """An off-centre principal point or gravity not along -z would be silently wrong in the cue and body-state
     kernels: such a scene is refused by name."""
@@ -88,6 +89,8 @@ def test_scenes_the_kernels_cannot_model_are_refused(tmp_path, edit, match):
     stage = Usd.Stage.Open(str(path))
     if edit == "offset":
         UsdGeom.Camera(stage.GetPrimAtPath(PRIMS[1])).CreateHorizontalApertureOffsetAttr(2.0)
+    elif edit == "y_up":
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     else:
         scene = next(UsdPhysics.Scene(p) for p in stage.Traverse() if p.IsA(UsdPhysics.Scene))
         scene.GetGravityDirectionAttr().Set(Gf.Vec3f(0.0, -1.0, 0.0))

@@ -32,7 +32,10 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert (out / "training_curves.png").read_bytes()[:4] == b"\x89PNG"
     report = (out / "REPORT.md").read_text()
     assert "Welch" in report and "Classical 3D" in report and "## The paper's claims" in report
-    assert report.count("| holds") + report.count("| does not hold") >= 8
+    section = report.split("## The paper's claims")[1].split("\n## ")[0]
+    verdicts = [line.split(" | ")[1] for line in section.splitlines()[4:] if line.startswith("| ")]
+    assert len(verdicts) == 11 and all(v in ("holds", "contradicted", "not shown") or v.startswith("inconclusive")
+                                       for v in verdicts), verdicts
     runs = sorted(p.name for p in (out / "runs").iterdir() if p.is_dir())
     assert len(runs) == 2 * 4 + 2 * 3  # four curricula + three ablations, two seeds each
     evals = list((out / "evals").glob("*.json"))
@@ -54,7 +57,7 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     assert len(commits) == 1  # each part says what code made it, and so does the report
     commit = commits.pop()
     assert f"Training runs made at commit {commit.split('+')[0]} (14 runs" in report  # '+dirty' said in words there
-    assert f"evaluations made at commit {commit}" in report
+    assert f"evaluations made at commit {commit.split('+')[0]} ({len(evals)} evaluations" in report
 
 
 def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
@@ -112,25 +115,31 @@ def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path)
 
 def test_evaluations_made_with_other_physics_are_evaluated_again(tmp_path):
     """An evaluation from before a default changed (here the solver) is stale: the study evaluates it again, so that
-    every method meets the same environment; one made with this code's settings is kept."""
+    every method meets the same environment; one made with this code's settings (in any checkout) is kept."""
     from newton_servo.config import EnvConfig, to_dict
+    from newton_servo.eval_env import current_settings, differences, saved_settings
     from newton_servo.runio import atomic_write_json
-    from newton_servo.study import _env_change, eval_done, eval_is_current, eval_path
+    from newton_servo.study import eval_done, eval_path
 
     cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=4)
     env = to_dict(EnvConfig(device="cpu"))
+    elsewhere = {**env, "num_envs": 4, "obs": "full", "scene": {**env["scene"], "usd_path": "/elsewhere/servo.usda"}}
     classical = [(a, c) for a, c in eval_jobs(cfg) if a.startswith("classical")]
-    for a, c in classical:
+    for a, c in classical:  # made in another checkout of the same code
         atomic_write_json(eval_path(cfg, a, c), {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000},
-                                                            "env": {**env, "num_envs": 4, "obs": "full"}}})
-    assert all(eval_is_current(cfg, eval_path(cfg, a, c)) for a, c in classical)
+                                                            "env": elsewhere}})
+    assert all(eval_done(cfg, a, c) for a, c in classical)
     assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0), classical_only=True)[1:3] == (0, 0)  # all kept
     stale = eval_path(cfg, *classical[3])
     atomic_write_json(stale, {"config": {"eval": {"episodes": 4, "runs": 2, "seed": 2000},
                                          "env": {**env, "sim": {**env["sim"], "solver": "xpbd"}}}})
-    assert not eval_is_current(cfg, stale) and _env_change(cfg, stale) == "sim.solver xpbd -> semi_implicit"
     assert not eval_done(cfg, *classical[3]) and eval_done(cfg, *classical[2])  # a stale one counts as work left
-    assert run_evaluations(cfg, quiet=True, deadline=Deadline(0.0), classical_only=True)[1:3] == (0, 1)  # one to redo
+    assert differences(saved_settings(stale), current_settings("cpu")) == "sim.solver xpbd -> semi_implicit"
+    wall, done, left, replaced = run_evaluations(cfg, quiet=True, classical_only=True)
+    assert (done, left, replaced) == (1, 0, 1) and eval_done(cfg, *classical[3])  # redone, the others untouched
+    redone = json.loads(stale.read_text())
+    assert redone["config"]["env"]["sim"]["solver"] == "semi_implicit" and redone["git"]["commit"]
+    assert len(redone["metrics"]["reward"]["runs"]) == 2
 
 
 def test_a_signal_stops_the_study_and_reaches_its_training_processes():
@@ -165,21 +174,24 @@ def test_welch_and_the_verdict_rules():
     import numpy as np
     from scipy import stats
 
-    from newton_servo.study_stats import tost, verdict, welch
+    from newton_servo.study_stats import exceeds, tost, verdict, welch
 
     a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 4.0, 6.0, 9.0])
     assert welch(a, b) == pytest.approx(stats.ttest_ind(a, b, equal_var=False).pvalue)
     assert welch(np.array([1.0, np.nan, 2.0, 3.0, 4.0]), b) == pytest.approx(welch(a, b))  # non-finite runs dropped
     assert np.isnan(welch(np.array([1.0]), b)) and np.isnan(welch(np.array([1.0, np.nan]), b))  # one run: no test
     assert welch(np.ones(3), np.zeros(3)) == 0.0 and welch(np.ones(3), np.ones(3)) == 1.0
-    assert verdict(True, 0.01) == "holds" and verdict(False, 0.5) == "does not hold"
-    assert verdict(True, 0.01, float("nan")).startswith("inconclusive")
+    assert verdict(True, False, 0.01) == "holds" and verdict(False, True, 0.01) == "contradicted"
+    assert verdict(False, False, 0.5) == "not shown" and verdict(True, False, 0.01, float("nan")).startswith("inconclusive")
     x = np.array([0.3, -0.2, 0.5, 0.1, 0.4])  # TOST: the larger of the two one-sided p-values
     p_low = stats.ttest_1samp(x, -1.0, alternative="greater").pvalue
     p_high = stats.ttest_1samp(x, 1.0, alternative="less").pvalue
     assert tost(x, 1.0) == pytest.approx(max(p_low, p_high)) and tost(x, 1.0) < 0.05
     assert tost(x + 3.0, 1.0) > 0.5 and tost(x, 0.05) > 0.05  # far outside, or a margin too tight to show
     assert np.isnan(tost(np.array([0.1]), 1.0)) and tost(np.zeros(3), 1.0) == 0.0 and tost(np.full(3, 2.0), 1.0) == 1.0
+    y = x - 3.0  # beyond -1 on its side: one-sided t-test of |mean| > margin
+    assert exceeds(y, 1.0) == pytest.approx(stats.ttest_1samp(y, -1.0, alternative="less").pvalue) and exceeds(y, 1.0) < 0.05
+    assert exceeds(x, 1.0) > 0.5 and exceeds(np.full(3, 2.0), 1.0) == 0.0 and np.isnan(exceeds(np.array([3.0]), 1.0))
 
 
 def test_tables_escape_pipes_and_write_numeric_csv():
@@ -201,6 +213,7 @@ def test_tables_escape_pipes_and_write_numeric_csv():
     # a run whose metric is undefined (NaN) is left out, and the cell says so
     assert str(Stat.of(np.array([1.0, np.nan, 3.0]), 1)) == "2.0 +- 1.4 (2 of 3 runs)"
     assert str(Stat.of(np.array([np.nan, np.nan]), 1)) == "n/a"
+    assert str(Stat.of(np.array([np.nan, 2.0, np.nan]), 1)) == "2.0 (1 of 3 runs)"
 
 
 def test_sigterm_mid_study_stops_its_runs_with_checkpoints(tmp_path, repo_root):
