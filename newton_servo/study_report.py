@@ -188,11 +188,13 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         f"- Wall-clock: {wall_clock(timing)}; the parts are listed at the end.",
         "- Convergence (SPEC 5 asks for the smallest budget at which Direct PPO converges; this study ran one "
         "budget): " + convergence(cfg) + ".",
-        "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). 'Comparable' "
-        f"means Welch's t-test over runs finds no difference at alpha = {ALPHA}; 'better' / 'less' means a difference "
-        f"in that direction with p < {ALPHA}; 'barely matters' / 'little effect' means two one-sided t-tests (TOST) "
-        f"show the change within a stated margin at p < {ALPHA}. With {cfg.seeds} runs per method the tests have "
-        "little power: read 'comparable' as 'not shown different'.",
+        "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). Each claim is "
+        "'holds' (the runs show it), 'contradicted' (they show the opposite) or 'not shown' (neither), at alpha = "
+        f"{ALPHA}: 'comparable' means Welch's t-test over runs finds no difference (contradicted by one); 'better' / "
+        "'less' means Welch's test finds a difference in that direction (contradicted by one the other way); "
+        "'barely matters' / 'little effect' means two one-sided t-tests (TOST) show the change within the stated "
+        "margin (contradicted where a one-sided t-test shows it beyond). With "
+        f"{cfg.seeds} runs per method the tests have little power: read 'comparable' as 'not shown different'.",
         "- " + METRICS_NOTE,
         "- The paper's numbers (SPEC 8) are shown under each table for comparison, not as targets: its own tables "
         "disagree with each other in places.",
