@@ -74,8 +74,8 @@ def _where(p: dict) -> str:
 def _when(p: dict) -> str:
     if "started" in p:
         span = p["started"] + (f" to {p['ended'][11:]}" if p.get("ended") else "")
-    else:  # older code stamped one time: a training part at its start, an evaluation part at its end
-        span = f"{'started' if 'runs' in p else 'ended'} {p.get('date', '?')}"
+    else:  # older code stamped one time, which versions took at the start or at the end of the part
+        span = f"recorded {p.get('date', '?')} (start or end not recorded)"
     return span + (f", commit {p['commit']}" if p.get("commit") else "")
 
 
