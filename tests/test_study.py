@@ -237,3 +237,16 @@ def test_sigterm_mid_study_stops_its_runs_with_checkpoints(tmp_path, repo_root):
     for r in runs:
         assert list(r.glob("model_*.pt")) and not (r / "policy.onnx").exists() and not (r / ".lock").exists(), r
         assert not run_done(r)
+
+
+def test_a_claim_holds_is_contradicted_or_is_not_shown():
+    import numpy as np
+
+    from newton_servo.study_claims import _pair
+
+    hi, lo = np.array([10.0, 10.5, 9.5, 10.2]), np.array([5.0, 5.5, 4.5, 5.2])
+    assert _pair("a above b", hi, lo, "x")[1] == "holds"
+    assert _pair("a above b", lo, hi, "x")[1] == "contradicted"  # the opposite, shown
+    noisy = np.array([4.0, 16.0, 2.0, 18.0])
+    assert _pair("a above b", noisy, hi, "x")[1] == "not shown"  # neither way at alpha
+    assert _pair("a above b", np.array([1.0]), hi, "x")[1].startswith("inconclusive")
