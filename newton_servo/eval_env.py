@@ -8,6 +8,7 @@ the rest (physics solver and timing, perception, reward, termination, reset rang
 from __future__ import annotations
 
 import json
+import pathlib
 
 PER_EVALUATION = ("device", "num_envs", "obs", "task", "conditions")
 """Environment fields an evaluation sets itself."""
@@ -31,7 +32,7 @@ def current_settings(device: str) -> dict:
 def saved_settings(path) -> dict | None:
     """The shared settings of the evaluation saved at `path`; None where it records no environment."""
     try:
-        return shared_settings(json.loads(open(path).read())["config"]["env"])
+        return shared_settings(json.loads(pathlib.Path(path).read_text())["config"]["env"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
 

@@ -34,11 +34,17 @@ CONVERGED_CHANGE_PCT = 1.0
 last tenth of its iterations."""
 
 
-def _pair(claim: str, a, b, what: str) -> tuple[str, str, str]:
-    """Claim that `a` is larger than `b` (their runs), with `what` describing the numbers."""
+def _above(a, b) -> tuple[str, float]:
+    """(verdict, Welch p) of the claim that the runs `a` lie above the runs `b`."""
     p = welch(a, b)
     sig = p < ALPHA
-    return claim, verdict(fmean(a) > fmean(b) and sig, fmean(a) < fmean(b) and sig, p), f"{what} (p = {p:.3g})"
+    return verdict(fmean(a) > fmean(b) and sig, fmean(a) < fmean(b) and sig, p), p
+
+
+def _pair(claim: str, a, b, what: str) -> tuple[str, str, str]:
+    """Claim that `a` is larger than `b` (their runs), with `what` describing the numbers."""
+    v, p = _above(a, b)
+    return claim, v, f"{what} (p = {p:.3g})"
 
 
 def claims(cfg: StudyConfig) -> list[tuple[str, str, str]]:
@@ -95,9 +101,9 @@ def _learned_vs_classical(cfg: StudyConfig, claim: str, x: dict, label: str, fmt
     strongest classical one."""
     worst_learned = min(LEARNED, key=lambda a: fmean(x[a]))
     best_classical = max(CLASSICAL, key=lambda a: fmean(x[a]))
-    _, verdict_, tail = _pair(claim, x[worst_learned], x[best_classical], "")
-    return (claim, verdict_, f"{label} " + ", ".join(f"{NAMES[a]} {fmt % fmean(y)}" + _runs(y, label) for a, y in x.items())
-            + f"; weakest learned vs strongest classical {tail.strip()}")
+    v, p = _above(x[worst_learned], x[best_classical])
+    return (claim, v, f"{label} " + ", ".join(f"{NAMES[a]} {fmt % fmean(y)}" + _runs(y, label) for a, y in x.items())
+            + f"; weakest learned vs strongest classical (p = {p:.3g})")
 
 
 def _runs(y, label: str) -> str:
@@ -136,10 +142,6 @@ def _intrinsics(cfg: StudyConfig) -> tuple[str, str, str]:
             "largest |dR| over both scales: " + ", ".join(f"{NAMES[a]} {w:.2f}%" for a, w in worst.items())
             + ". Shown beyond the bounds: " + ("; ".join(beyond) or "none")
             + ". Neither shown within nor beyond: " + ("; ".join(unshown) or "none"))
-
-
-def _runs_pct(x) -> str:
-    return ", ".join(f"{100 * y:.0f}" for y in np.asarray(x, dtype=np.float64))
 
 
 def convergence(cfg: StudyConfig) -> str:
