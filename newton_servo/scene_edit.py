@@ -101,7 +101,7 @@ def _translate_op(prim):
 
 def scene_parameters(path) -> dict:
     """The editable parameters of a scene, as `show` prints them."""
-    from pxr import Usd, UsdGeom, UsdPhysics  # noqa: PLC0415
+    from pxr import UsdGeom, UsdPhysics  # noqa: PLC0415
 
     info = read_scene(path, DRONE, CAMERA, TARGET)
     stage = open_stage(path)

@@ -1,22 +1,13 @@
-"""The paper's study (SPEC 7) as a resumable set of jobs, then its tables, figure and report.
+"""The paper's study (SPEC 7) as a resumable set of jobs (`study_jobs`), then its tables, figure and report.
 
-Jobs, each with one output whose presence marks it done (so a rerun skips it, and a kill loses at
-most the job in progress; a killed training run resumes from its last checkpoint):
-
-    train   runs/<curriculum>-<obs>-s<seed>/            Direct/Visual/Dynamics/Joint (full obs) and
-                                                       Direct with no_depth/no_proprio/state_only
-    eval    evals/<agent>__<condition>.json            every policy on the hard static setting; Direct
-                                                       and Visual policies and both classical
-                                                       controllers also under motion, noise, focal scale
-
-A learned method's runs are its training seeds (one evaluation run of `episodes` episodes each); a
-classical controller's runs are evaluation seeds (SPEC 4).
+A finished job's output marks it done, so a rerun skips it and a kill loses at most the job in progress (a
+killed training run resumes from its last checkpoint). This module trains the runs, several at once on a GPU
+while the classical controllers are evaluated beside them, and keeps the timing record of each part.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 import pathlib
@@ -28,58 +19,13 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-from newton_servo.config import REPO_ROOT, ConditionsConfig
-from newton_servo.runio import git_revision, short_revision
+from newton_servo.config import REPO_ROOT
+from newton_servo.runio import short_revision
+from newton_servo.study_eval import check_finished_evals, eval_done, run_evaluations
+from newton_servo.study_jobs import BESIDE_TRAINING, Deadline, StudyConfig, eval_jobs, run_name, training_jobs
+from newton_servo.study_jobs import log as _log
 
-CURRICULA = ("direct", "visual", "dynamics", "joint")
-ABLATIONS = ("full", "no_depth", "no_proprio", "state_only")
-CONDITIONS: dict[str, ConditionsConfig] = {
-    "static": ConditionsConfig(),
-    "lateral": ConditionsConfig(motion="lateral"),
-    "helix": ConditionsConfig(motion="helix"),
-    "action": ConditionsConfig(action_noise_std=0.2),
-    "visual": ConditionsConfig(cue_noise_std=0.2),
-    "dropout": ConditionsConfig(cue_dropout_prob=0.2),
-    "focal0.8": ConditionsConfig(focal_scale=0.8),
-    "focal1.2": ConditionsConfig(focal_scale=1.2),
-}
-SHIFT_METHODS = ("direct", "visual")
-"""Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
-FOCAL_CONDITIONS = ("focal0.8", "focal1.2")
-"""The intrinsics study also evaluates Direct PPO with No Depth, as the paper's table does."""
-POLICY_EVAL_SEED = 1000
-CLASSICAL_EVAL_SEED = 2000
-"""Evaluation seeds, apart from training's (0-4) and from the classical gains' tuning episodes (reset seeds below
-100,003): an evaluation from seed s resets its run r with seed 100,003 (s + r)."""
-BESIDE_TRAINING = "classical controllers, during training"
-"""The label of the evaluation part that runs while the training subprocesses do."""
-
-
-@dataclasses.dataclass(frozen=True)
-class StudyConfig:
-    out: str = str(REPO_ROOT / "results")
-    seeds: int = 5
-    budget_env_steps: int = 4_000_000
-    num_envs: int = 1024
-    device: str = "cpu"
-    episodes: int = 200
-    jobs: int = 1
-    """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
-    gpus: int = 1
-    """GPUs of this host to spread the training runs over (run i on cuda:i mod gpus)."""
-    stop_after_s: float | None = None
-    """Start no training run or evaluation after this many seconds [s] (those running finish), so a study
-    can be done in parts that each fit a time slot; None: run to the end."""
-
-
-def run_name(curriculum: str, obs: str, seed: int) -> str:
-    return f"{curriculum}-{obs}-s{seed}"
-
-
-def training_jobs(cfg: StudyConfig) -> list[tuple[str, str, int]]:
-    jobs = [(c, "full", s) for c in CURRICULA for s in range(cfg.seeds)]
-    jobs += [("direct", o, s) for o in ABLATIONS[1:] for s in range(cfg.seeds)]
-    return jobs
+__all__ = ["StudyConfig", "run_done", "run_study"]
 
 
 def run_done(run_dir: pathlib.Path) -> bool:
@@ -121,61 +67,11 @@ def check_finished_work(cfg: StudyConfig) -> None:
     check_finished_evals(cfg)
 
 
-def check_finished_evals(cfg: StudyConfig, classical_only: bool = False) -> None:
-    """Every evaluation already on disk (of the classical controllers only, with `classical_only`) was made with the
-    study's episodes, runs and seed (else RunError)."""
-    from newton_servo.agents import CLASSICAL  # noqa: PLC0415
-
-    for agent, cond in eval_jobs(cfg):
-        if (agent in CLASSICAL or not classical_only) and eval_path(cfg, agent, cond).is_file():
-            check_eval_settings(cfg, eval_path(cfg, agent, cond), *eval_runs_and_seed(cfg, agent in CLASSICAL))
-
-
-def eval_done(cfg: StudyConfig, agent: str, cond: str) -> bool:
-    """On disk and made in the environment this code evaluates with (an older one, made before a default changed,
-    is evaluated again, so that every method of the study meets the same physics)."""
-    from newton_servo.eval_env import current_settings, saved_settings  # noqa: PLC0415
-
-    path = eval_path(cfg, agent, cond)
-    return path.is_file() and saved_settings(path) == current_settings(cfg.device)
-
-
-def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
-    """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
-    from newton_servo.runio import RunError  # noqa: PLC0415
-
-    try:
-        ev = json.loads(path.read_text())["config"]["eval"]
-        have = {"episodes": ev["episodes"], "runs": ev["runs"], "seed": ev["seed"]}
-    except (ValueError, KeyError, TypeError):
-        raise RunError(f"{path} is not an evaluation result; delete it to evaluate again") from None
-    want = {"episodes": cfg.episodes, "runs": want_runs, "seed": want_seed}
-    if have != want:
-        raise RunError(f"{path} was evaluated with {have}, but this study asks for {want}: use another --out, or "
-                       f"the same --episodes and --seeds as before")
-
-
-def _log(msg: str) -> None:
-    print(f"[study {time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
 def job_device(cfg: StudyConfig, index: int) -> str:
     """The device of the index-th training run: spread over `gpus` CUDA devices, else the study's device."""
     if cfg.device.startswith("cuda") and cfg.gpus > 1:
         return f"cuda:{index % cfg.gpus}"
     return cfg.device
-
-
-@dataclasses.dataclass
-class Deadline:
-    """When to start no more work: at `at` (time.time()), or once `stop` is set (by SIGTERM, or by a run that came
-    back unfinished)."""
-
-    at: float = float("inf")
-    stop: threading.Event = dataclasses.field(default_factory=threading.Event)
-
-    def passed(self) -> bool:
-        return self.stop.is_set() or time.time() >= self.at
 
 
 def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: bool, device: str | None = None,
@@ -230,90 +126,6 @@ def train_one(cfg: StudyConfig, curriculum: str, obs: str, seed: int, quiet: boo
     if not quiet:
         _log(f"trained {run_dir.name} in {wall:.0f} s")
     return wall
-
-
-def eval_jobs(cfg: StudyConfig) -> list[tuple[str, str]]:
-    """(agent, condition) pairs; agents are run names or classical controllers."""
-    jobs = [(run_name(c, "full", s), "static") for c in CURRICULA for s in range(cfg.seeds)]
-    jobs += [(run_name("direct", o, s), "static") for o in ABLATIONS[1:] for s in range(cfg.seeds)]
-    for cond in CONDITIONS:
-        if cond != "static":
-            jobs += [(run_name(m, "full", s), cond) for m in SHIFT_METHODS for s in range(cfg.seeds)]
-        if cond in FOCAL_CONDITIONS:
-            jobs += [(run_name("direct", "no_depth", s), cond) for s in range(cfg.seeds)]
-        jobs += [(k, cond) for k in ("classical2d", "classical3d")]
-    return jobs
-
-
-def eval_path(cfg: StudyConfig, agent: str, cond: str) -> pathlib.Path:
-    return pathlib.Path(cfg.out) / "evals" / f"{agent}__{cond}.json"
-
-
-def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | None = None,
-                    classical_only: bool = False) -> tuple[float, int, int, int]:
-    """Every evaluation not yet on disk or made with other environment settings (of the classical controllers only,
-    with `classical_only`), none started once `deadline` has passed; one environment per observation variant is
-    reused across agents. Returns (wall-clock [s], evaluations done, evaluations left, of those done how many
-    replaced older ones)."""
-    from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
-    from newton_servo.config import EnvConfig  # noqa: PLC0415
-    from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
-    from newton_servo.runio import atomic_write_json, list_checkpoints  # noqa: PLC0415
-
-    t0 = time.time()
-    check_finished_evals(cfg, classical_only)
-    mine = [(a, c) for a, c in eval_jobs(cfg) if a in CLASSICAL or not classical_only]
-    todo = [(a, c) for a, c in mine if not eval_path(cfg, a, c).is_file()]
-    stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_done(cfg, a, c)]
-    if stale and not quiet:
-        from newton_servo.eval_env import current_settings, differences, saved_settings  # noqa: PLC0415
-
-        change = differences(saved_settings(eval_path(cfg, *stale[0])), current_settings(cfg.device))
-        _log(f"{len(stale)} evaluations were made with other environment settings than this code's ({change}): "
-             "evaluating them again")
-    todo += stale
-    envs: dict = {}
-    deadline = deadline or Deadline()
-    for i, (agent, cond) in enumerate(todo):
-        if deadline.passed():
-            return time.time() - t0, i, len(todo) - i, sum(j in stale for j in todo[:i])
-        classical = agent in CLASSICAL
-        obs = "full" if classical else agent.split("-")[1]
-        runs, seed = eval_runs_and_seed(cfg, classical)
-        ecfg = EvalConfig(episodes=cfg.episodes, runs=runs, seed=seed, conditions=CONDITIONS[cond])
-        env_cfg = EnvConfig(device=cfg.device, obs=obs)
-        if classical:
-            make = lambda env, k=agent: make_classical(k, env)  # noqa: E731
-        else:
-            ckpt = list_checkpoints(pathlib.Path(cfg.out) / "runs" / agent)[0][1]
-            policy = PolicyAgent(ckpt, cfg.device)
-            make = lambda env, p=policy: p  # noqa: E731
-        if obs not in envs:  # one environment per observation variant, reused across agents and conditions
-            envs[obs] = _eval_env(env_cfg, ecfg)
-        res = evaluate_agent(make, env_cfg, ecfg, label=agent, progress=False, env=envs[obs])
-        res["condition"] = cond
-        res["git"] = git_revision()  # the code that made it, as a training run records
-        atomic_write_json(eval_path(cfg, agent, cond), res)
-        if not quiet:
-            m = res["metrics"]
-            _log(f"eval {i + 1}/{len(todo)} {agent} [{cond}]: reward {m['reward']['mean']:.2f}, "
-                 f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
-    return time.time() - t0, len(todo), 0, len(stale)
-
-
-def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
-    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over one
-    run from POLICY_EVAL_SEED (its runs are its training seeds)."""
-    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (1, POLICY_EVAL_SEED)
-
-
-def _eval_env(env_cfg, ecfg):
-    """A ServoEnv of the evaluation's batch size (evaluate_agent sets its task and conditions)."""
-    from newton_servo.config import TaskParams  # noqa: PLC0415
-    from newton_servo.env import ServoEnv  # noqa: PLC0415
-
-    batch = min(ecfg.episodes, ecfg.max_envs)
-    return ServoEnv(dataclasses.replace(env_cfg, num_envs=batch, task=TaskParams(), conditions=ecfg.conditions))
 
 
 def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
@@ -440,21 +252,13 @@ def _stamp(cfg: StudyConfig, started: float) -> dict:
     """Where, when (it started, UTC) and with what code a part of the study ran (for its timing record)."""
     from newton_servo.bench import machine_name  # noqa: PLC0415
 
-    return {"device": cfg.device, "card": card_name(cfg.device), "machine": machine_name("cpu"),
+    card = machine_name(cfg.device) if cfg.device.startswith("cuda") else cfg.device
+    return {"device": cfg.device, "card": card, "machine": machine_name("cpu"),
             "started": _clock(started), "commit": short_revision()}
 
 
 def _clock(t: float) -> str:
     return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t))
-
-
-def card_name(device: str) -> str:
-    """The name of the card a CUDA device is (for the timing record); the device string otherwise."""
-    if device.startswith("cuda"):
-        import torch  # noqa: PLC0415
-
-        return torch.cuda.get_device_name(torch.device(device))
-    return device
 
 
 def _write_timing(path, timing) -> None:

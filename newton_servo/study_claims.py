@@ -16,7 +16,7 @@ import pathlib
 import numpy as np
 
 from newton_servo.runio import read_curves
-from newton_servo.study import CURRICULA, StudyConfig, run_name
+from newton_servo.study_jobs import CURRICULA, StudyConfig, run_name
 from newton_servo.study_stats import ALPHA, delta, delta_pct, exceeds, fmean, pct, run_values, tost, verdict, welch
 
 NAMES = {"direct": "Direct PPO", "visual": "Visual PPO", "dynamics": "Dynamics PPO", "joint": "Joint PPO",

@@ -6,7 +6,7 @@ import json
 import pathlib
 
 from newton_servo.eval_env import shared_settings
-from newton_servo.study import BESIDE_TRAINING, StudyConfig, eval_jobs, eval_path, run_name, training_jobs
+from newton_servo.study_jobs import BESIDE_TRAINING, StudyConfig, eval_jobs, eval_path, run_name, training_jobs
 
 
 def _commits(records: list[dict | None], what: str) -> str:

@@ -10,8 +10,8 @@ import time
 import numpy as np
 
 from newton_servo.runio import atomic_write_bytes, atomic_write_text, read_curves, short_revision
-from newton_servo.study import ABLATIONS, CURRICULA, StudyConfig, run_name
 from newton_servo.study_claims import INTRINSICS_METHODS, NAMES, claims, convergence
+from newton_servo.study_jobs import ABLATIONS, CURRICULA, StudyConfig, run_name
 from newton_servo.study_record import environments, eval_commits, machines, parts_table, run_commits, wall_clock
 from newton_servo.study_stats import ALPHA, delta, delta_pct, md_cell, md_table, ms, pct, percent, run_values, \
     signed, table

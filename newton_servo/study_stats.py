@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from newton_servo.evaluate import with_runs_kept
-from newton_servo.study import StudyConfig, eval_path, run_name
+from newton_servo.study_jobs import StudyConfig, eval_path, run_name
 
 ALPHA = 0.05
 """Significance level of every test in the report."""

@@ -14,7 +14,6 @@ import math
 import time
 
 import numpy as np
-import torch
 
 from newton_servo.config import EnvConfig, TaskParams
 from newton_servo.controllers import GAIN_NAMES, ServoGains

@@ -9,7 +9,9 @@ import time
 
 import pytest
 
-from newton_servo.study import Deadline, StudyConfig, eval_jobs, run_done, run_evaluations, run_study
+from newton_servo.study import run_done, run_study
+from newton_servo.study_eval import run_evaluations
+from newton_servo.study_jobs import Deadline, StudyConfig, eval_jobs
 
 
 def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
@@ -119,7 +121,8 @@ def test_evaluations_made_with_other_physics_are_evaluated_again(tmp_path):
     from newton_servo.config import EnvConfig, to_dict
     from newton_servo.eval_env import current_settings, differences, saved_settings
     from newton_servo.runio import atomic_write_json
-    from newton_servo.study import eval_done, eval_path
+    from newton_servo.study_eval import eval_done
+    from newton_servo.study_jobs import eval_path
 
     cfg = StudyConfig(out=str(tmp_path), seeds=2, episodes=4)
     env = to_dict(EnvConfig(device="cpu"))
