@@ -60,6 +60,12 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     commit = commits.pop()
     assert f"Training runs made at commit {commit.split('+')[0]} (14 runs" in report  # '+dirty' said in words there
     assert f"evaluations made at commit {commit.split('+')[0]} ({len(evals)} evaluations" in report
+    # an evaluation made in another environment is work left: a part that stops before redoing it says so
+    stale = json.loads(evals[0].read_text())
+    stale["config"]["env"]["sim"]["solver"] = "xpbd"
+    evals[0].write_text(json.dumps(stale))
+    cut = StudyConfig(out=str(out), seeds=2, budget_env_steps=768, num_envs=32, episodes=4, stop_after_s=0.0)
+    assert run_study(cut, quiet=True)["left"] == {"train": 0, "eval": 1, "why": "time"}
 
 
 def test_revision_of_a_copy_without_git(tmp_path, monkeypatch):
