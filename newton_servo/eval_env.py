@@ -7,6 +7,7 @@ the rest (physics solver and timing, perception, reward, termination, reset rang
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 
@@ -22,8 +23,10 @@ def shared_settings(env: dict) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def current_settings(device: str) -> dict:
-    """The shared settings this code evaluates with (EnvConfig's defaults), as they are saved (lists, not tuples)."""
+    """The shared settings this code evaluates with (EnvConfig's defaults), as they are saved (lists, not tuples).
+    Built once per device (a study compares every evaluation with it); do not modify the returned dict."""
     from newton_servo.config import EnvConfig, to_dict  # noqa: PLC0415
 
     return shared_settings(json.loads(json.dumps(to_dict(EnvConfig(device=device)))))

@@ -68,15 +68,14 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
     t0 = time.time()
     check_finished_evals(cfg, classical_only)
     mine = [(a, c) for a, c in eval_jobs(cfg) if a in CLASSICAL or not classical_only]
-    todo = [(a, c) for a, c in mine if not eval_path(cfg, a, c).is_file()]
-    stale = [(a, c) for a, c in mine if eval_path(cfg, a, c).is_file() and not eval_done(cfg, a, c)]
+    todo = [(a, c) for a, c in mine if not eval_done(cfg, a, c)]
+    stale = [(a, c) for a, c in todo if eval_path(cfg, a, c).is_file()]  # made in another environment
     if stale and not quiet:
         from newton_servo.eval_env import current_settings, differences, saved_settings  # noqa: PLC0415
 
         change = differences(saved_settings(eval_path(cfg, *stale[0])), current_settings(cfg.device))
         _log(f"{len(stale)} evaluations were made with other environment settings than this code's ({change}): "
              "evaluating them again")
-    todo += stale
     envs: dict = {}
     deadline = deadline or Deadline()
     for i, (agent, cond) in enumerate(todo):
