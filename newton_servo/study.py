@@ -147,14 +147,15 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     # Ctrl-C too where the runs are subprocesses; one run in this process stops at once on Ctrl-C, as before
     signals = (signal.SIGTERM,) if cfg.jobs == 1 else (signal.SIGTERM, signal.SIGINT)
     check_finished_work(cfg)  # before any training: a mismatch is an error now, not after hours
-    with _stop_on_signals(deadline, procs, signals):
+    with stop_on_signals(deadline, procs, signals):
         jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
         _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
-             f"{len(jobs)} to go ({cfg.jobs} at once, {cfg.budget_env_steps:,} env-steps each, on {cfg.device})")
-        train_left = _train_all(cfg, jobs, quiet, deadline, procs, timing, timing_path) if jobs else 0
+             f"{len(jobs)} to go ({min(cfg.jobs, len(jobs))} at once, {cfg.budget_env_steps:,} env-steps each, "
+             f"on {cfg.device})")
+        train_left = train_all(cfg, jobs, quiet, deadline, procs, timing, timing_path) if jobs else 0
         if not train_left:  # the learned policies can be evaluated only once every run is trained
-            _record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
-        _write_timing(timing_path, timing)
+            record_eval_part(timing, cfg, run_evaluations(cfg, quiet, deadline))
+        write_timing(timing_path, timing)
     left = {"train": train_left, "eval": sum(not eval_done(cfg, a, c) for a, c in eval_jobs(cfg)),
             "why": "signal" if deadline.stop.is_set() else "time"}
     if left["train"] or left["eval"]:
@@ -164,13 +165,14 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     return write_outputs(cfg, timing)
 
 
-def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, procs: set, timing: dict,
-               timing_path: pathlib.Path) -> int:
+def train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, procs: set, timing: dict,
+              timing_path: pathlib.Path, beside: bool = True) -> int:
     """Train `jobs`, `cfg.jobs` at once (in subprocesses when more than one, each on a free GPU slot, while this
-    process evaluates the classical controllers), adding each finished run to this call's part of the timing
-    record as it finishes. Returns the number of runs left (not started or not finished)."""
+    process evaluates the classical controllers, unless not `beside`), adding each finished run to this call's
+    part of the timing record as it finishes. Returns the number of runs left (not started or not finished)."""
     t0 = time.time()
-    part = {"runs": 0, "wall_s": 0.0, "per_run_s": [], "jobs": cfg.jobs, **_stamp(cfg, t0)}
+    part = {"runs": 0, "wall_s": 0.0, "per_run_s": [], "jobs": cfg.jobs, "budget": cfg.budget_env_steps,
+            **stamp(cfg, t0)}
     lock = threading.Lock()
 
     def finished(wall: float) -> None:
@@ -181,7 +183,7 @@ def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pr
             part["per_run_s"].append(wall)
             part["wall_s"] = time.time() - t0
             part["ended"] = _clock(time.time())
-            _write_timing(timing_path, timing)
+            write_timing(timing_path, timing)
 
     if cfg.jobs == 1:
         walls = []
@@ -205,16 +207,17 @@ def _train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pr
         return wall
 
     with ThreadPoolExecutor(max_workers=1) as side_pool, ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-        side = side_pool.submit(run_evaluations, cfg, quiet, deadline, True)
+        side = side_pool.submit(run_evaluations, cfg, quiet, deadline, True) if beside else None
         walls = list(pool.map(train_in_slot, jobs))
-        with lock:
-            _record_eval_part(timing, cfg, side.result(), BESIDE_TRAINING)
-            _write_timing(timing_path, timing)
+        if side is not None:
+            with lock:
+                record_eval_part(timing, cfg, side.result(), BESIDE_TRAINING)
+                write_timing(timing_path, timing)
     return sum(w is None for w in walls)
 
 
 @contextlib.contextmanager
-def _stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
+def stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
     """While the study runs, the first of `signals` starts nothing more and sends SIGTERM to the training
     subprocesses (each in its own session, so that only the study signals them: they finish the iteration, save
     and stop); a second one kills them and raises KeyboardInterrupt. Outside the main thread, a no-op."""
@@ -239,16 +242,16 @@ def _stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
             signal.signal(s, handler)
 
 
-def _record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int, int], what: str = "") -> None:
+def record_eval_part(timing: dict, cfg: StudyConfig, result: tuple[float, int, int, int], what: str = "") -> None:
     """Add one evaluation part (`run_evaluations`' result) to the timing record, if it evaluated anything."""
     wall_s, done, _, replaced = result
     if done:
         timing.setdefault("eval_parts", []).append(
-            {"wall_s": wall_s, "evals": done, **_stamp(cfg, time.time() - wall_s), "ended": _clock(time.time()),
+            {"wall_s": wall_s, "evals": done, **stamp(cfg, time.time() - wall_s), "ended": _clock(time.time()),
              **({"what": what} if what else {}), **({"replaced": replaced} if replaced else {})})
 
 
-def _stamp(cfg: StudyConfig, started: float) -> dict:
+def stamp(cfg: StudyConfig, started: float) -> dict:
     """Where, when (it started, UTC) and with what code a part of the study ran (for its timing record)."""
     from newton_servo.bench import machine_name  # noqa: PLC0415
 
@@ -261,7 +264,7 @@ def _clock(t: float) -> str:
     return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t))
 
 
-def _write_timing(path, timing) -> None:
+def write_timing(path, timing) -> None:
     from newton_servo.runio import atomic_write_json  # noqa: PLC0415
 
     atomic_write_json(path, timing)

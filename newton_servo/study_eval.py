@@ -55,11 +55,11 @@ def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, wa
 
 
 def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | None = None,
-                    classical_only: bool = False) -> tuple[float, int, int, int]:
+                    classical_only: bool = False, only: list[tuple[str, str]] | None = None) -> tuple[float, int, int, int]:
     """Every evaluation not yet on disk or made with other environment settings (of the classical controllers only,
-    with `classical_only`), none started once `deadline` has passed; one environment per observation variant is
-    reused across agents. Returns (wall-clock [s], evaluations done, evaluations left, of those done how many
-    replaced older ones)."""
+    with `classical_only`; of the (agent, condition) pairs in `only`, where given), none started once `deadline`
+    has passed; one environment per observation variant is reused across agents. Returns (wall-clock [s],
+    evaluations done, evaluations left, of those done how many replaced older ones)."""
     from newton_servo.agents import CLASSICAL, PolicyAgent, make_classical  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
     from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
@@ -67,7 +67,7 @@ def run_evaluations(cfg: StudyConfig, quiet: bool = False, deadline: Deadline | 
 
     t0 = time.time()
     check_finished_evals(cfg, classical_only)
-    mine = [(a, c) for a, c in eval_jobs(cfg) if a in CLASSICAL or not classical_only]
+    mine = [(a, c) for a, c in (eval_jobs(cfg) if only is None else only) if a in CLASSICAL or not classical_only]
     todo = [(a, c) for a, c in mine if not eval_done(cfg, a, c)]
     stale = [(a, c) for a, c in todo if eval_path(cfg, a, c).is_file()]  # made in another environment
     if stale and not quiet:

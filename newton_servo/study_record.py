@@ -84,9 +84,12 @@ def parts_table(timing: dict) -> str:
     rows = ["| part | work | minutes | on | when |", "|---|---|---|---|---|"]
     for i, p in enumerate(timing.get("train_parts", []), 1):
         per = p.get("per_run_s") or []
-        each = f"; {min(per):.0f}-{max(per):.0f} s per run" if per else ""
-        jobs = f", {p['jobs']} at once" if p.get("jobs", 1) > 1 else ""
-        rows.append(f"| training {i} | {p['runs']} runs{jobs}{each} | {p['wall_s'] / 60:.1f} | {_where(p)} | {_when(p)} |")
+        lo, hi = (f"{min(per):.0f}", f"{max(per):.0f}") if per else ("", "")
+        each = f"; {lo if lo == hi else f'{lo}-{hi}'} s per run" if per else ""
+        each += f", {p['budget']:,} env-steps each" if p.get("budget") else ""
+        at_once = min(p.get("jobs", 1), p["runs"])  # the last part of a study may have fewer runs than slots
+        jobs = f", {at_once} at once" if at_once > 1 else ""
+        rows.append(f"| training {i} | {p['runs']} run{'' if p['runs'] == 1 else 's'}{jobs}{each} | {p['wall_s'] / 60:.1f} | {_where(p)} | {_when(p)} |")
     for i, p in enumerate(timing.get("eval_parts", []), 1):
         what = f"{p['evals']} evaluations" if "evals" in p else "evaluations (count not recorded)"
         what += f" ({p['what']})" if p.get("what") else ""

@@ -155,7 +155,7 @@ def test_a_signal_stops_the_study_and_reaches_its_training_processes():
     import os
     import signal
 
-    from newton_servo.study import _stop_on_signals
+    from newton_servo.study import stop_on_signals
 
     class Proc:
         got: list = []
@@ -169,7 +169,7 @@ def test_a_signal_stops_the_study_and_reaches_its_training_processes():
     deadline, procs = Deadline(), {Proc()}
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
-        with _stop_on_signals(deadline, procs, (signal.SIGTERM, signal.SIGINT)):
+        with stop_on_signals(deadline, procs, (signal.SIGTERM, signal.SIGINT)):
             os.kill(os.getpid(), signal.SIGINT)  # the first: stop starting work, ask the runs to stop
             time.sleep(0.1)
             assert deadline.passed() and Proc.got == [signal.SIGTERM]
@@ -259,3 +259,15 @@ def test_a_claim_holds_is_contradicted_or_is_not_shown():
     noisy = np.array([4.0, 16.0, 2.0, 18.0])
     assert _pair("a above b", noisy, hi, "x")[1] == "not shown"  # neither way at alpha
     assert _pair("a above b", np.array([1.0]), hi, "x")[1].startswith("inconclusive")
+
+
+def test_parts_table_says_how_many_runs_really_ran_at_once():
+    from newton_servo.study_record import parts_table
+    part = {"device": "cuda:0", "card": "H100", "wall_s": 60.0, "jobs": 8}
+    table = parts_table({"train_parts": [{**part, "runs": 16, "per_run_s": [110.2, 119.7]},
+                                         {**part, "runs": 3, "per_run_s": [53.6, 53.9]},
+                                         {**part, "runs": 1, "per_run_s": [40.0]}]})
+    rows = table.splitlines()[2:]
+    assert "16 runs, 8 at once; 110-120 s per run" in rows[0]
+    assert "3 runs, 3 at once; 54 s per run" in rows[1]  # the last part had fewer runs than slots
+    assert "1 run; 40 s per run" in rows[2] and "at once" not in rows[2]

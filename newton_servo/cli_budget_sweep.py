@@ -1,0 +1,74 @@
+"""`scripts/budget_sweep.py`: Direct PPO's static result against its training budget, and the smallest budget
+that converges (SPEC 5), resumable, into --out (default results/budget_sweep/)."""
+
+from __future__ import annotations
+
+import argparse
+
+from newton_servo.cli import EXIT_PARTIAL, ArgumentParser, positive_float, positive_int, run_main
+
+CPU_BUDGETS = (1_000_000, 2_000_000, 4_000_000, 8_000_000)
+"""Default budgets on a CPU [env-steps]: about 40 min for 5 seeds on 2 cores."""
+GPU_BUDGETS = (5_000_000, 10_000_000, 20_000_000, 40_000_000, 80_000_000)
+"""Default budgets on a GPU [env-steps], around the study's 40 M: about 6 min for 5 seeds on an H100."""
+
+
+def budget(text: str) -> int:
+    """'5M', '2.5e6' or '5000000' env-steps, a positive whole number."""
+    t = text.strip().lower().replace("_", "").replace(",", "")
+    scale = 1_000_000 if t.endswith("m") else 1_000 if t.endswith("k") else 1
+    try:
+        value = float(t[:-1] if scale > 1 else t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a budget in env-steps (5000000, 5e6 or 5M), got '{text}'") from None
+    if not (value > 0 and value == value and value != float("inf")) or value != int(value):
+        raise argparse.ArgumentTypeError(f"expected a positive whole number of env-steps, got '{text}'")
+    return int(value)
+
+
+def main(argv: list[str]) -> int:
+    from newton_servo.budget_sweep import SweepConfig  # noqa: PLC0415
+
+    d = SweepConfig()
+    p = ArgumentParser(prog="budget_sweep.py", description="Train Direct PPO at several budgets and seeds, evaluate "
+                                                           "each policy on the hard static setting, and find the "
+                                                           "smallest budget that converges. Resumable.")
+    p.add_argument("--budgets", type=budget, nargs="+", default=None, metavar="B",
+                   help="env-steps per run, e.g. 5M 10M 20M (default "
+                        f"{' '.join(f'{b // 1_000_000}M' for b in CPU_BUDGETS)} on CPU, "
+                        f"{' '.join(f'{b // 1_000_000}M' for b in GPU_BUDGETS)} on GPU)")
+    p.add_argument("--seeds", type=positive_int, default=d.seeds)
+    p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
+    p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
+    p.add_argument("--out", default=d.out)
+    p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
+                   help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
+                        f"with status {EXIT_PARTIAL}; the same command again continues")
+    args = p.parse_args(argv)
+    from newton_servo.budget_sweep import run_sweep  # noqa: PLC0415
+    from newton_servo.train import resolve_device  # noqa: PLC0415
+
+    device = resolve_device(args.device)
+    gpu = device.startswith("cuda")
+    cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or (GPU_BUDGETS if gpu else CPU_BUDGETS)),
+                      seeds=args.seeds, num_envs=args.num_envs or (4096 if gpu else 1024), device=device,
+                      episodes=args.episodes, jobs=args.jobs or (8 if gpu else 1),
+                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
+    result = run_sweep(cfg)
+    if "left" in result:
+        left = result["left"]
+        why = f"after {args.stop_after:g} min" if left["why"] == "time" else "on a signal"
+        print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
+              "run the same command again to continue")
+        return EXIT_PARTIAL
+    b = result["converged"]
+    print(f"[newton-servo] wrote budget_sweep.md, .csv and .png to {cfg.out}; smallest converged budget: "
+          + (f"{b:,} env-steps" if b is not None and b != max(cfg.budgets) else
+             "not shown (only the largest passes)" if b is not None else "none"))
+    return 0
+
+
+def entry() -> int:
+    return run_main(main)
