@@ -29,7 +29,7 @@ import numpy as np
 from newton_servo.config import REPO_ROOT
 from newton_servo.runio import RunError, atomic_write_bytes, atomic_write_text, short_revision
 from newton_servo.study import check_run_settings, record_eval_part, run_done, stop_on_signals, train_all, write_timing
-from newton_servo.study_eval import check_finished_evals, eval_done, run_evaluations
+from newton_servo.study_eval import check_finished_evals, eval_done, run_evaluations, saved_episodes
 from newton_servo.study_jobs import Deadline, StudyConfig, log, run_name
 from newton_servo.study_record import machines, parts_table
 from newton_servo.study_stats import ALPHA, finite, ms, percent, table
@@ -112,6 +112,41 @@ def run_sweep(cfg: SweepConfig, quiet: bool = False) -> dict:
     if train_left or eval_left:
         return {"left": {"train": train_left, "eval": eval_left, "why": "signal" if deadline.stop.is_set() else "time"}}
     return write_outputs(cfg, timing)
+
+
+def report_only(cfg: SweepConfig) -> dict:
+    """Rewrite the table, figure and summary of a finished sweep from its files, training and evaluating nothing."""
+    subs = [budget_study(cfg, b) for b in sorted(cfg.budgets)]
+    for sub in subs:
+        for s in range(cfg.seeds):
+            check_run_settings(sub, pathlib.Path(sub.out) / "runs" / run_name("direct", "full", s))
+        check_finished_evals(sub)
+    missing = [f"{sub.budget_env_steps:,} seed {s}" for sub in subs for s in range(cfg.seeds)
+               if not (pathlib.Path(sub.out) / "evals" / f"{run_name('direct', 'full', s)}__static.json").is_file()]
+    if missing:
+        raise RunError(f"{cfg.out} is not a finished sweep (no evaluation for budget {', '.join(missing)}): run "
+                       "budget_sweep.py without --report-only")
+    timing_path = pathlib.Path(cfg.out) / "timing.json"
+    return write_outputs(cfg, json.loads(timing_path.read_text()) if timing_path.is_file() else {})
+
+
+def saved_sweep(out: str) -> tuple[tuple[int, ...], int, int, int]:
+    """(budgets, environments, seeds, episodes) of the sweep in `out`, from its budget_<env-steps> folders and the
+    runs and evaluations of the first (RunError if none)."""
+    from newton_servo.train import load_run_config  # noqa: PLC0415
+
+    dirs = sorted(p for p in pathlib.Path(out).glob("budget_*") if p.is_dir() and p.name[7:].isdigit())
+    if not dirs:
+        raise RunError(f"{out} has no budget_<env-steps> folders: nothing to report")
+    budgets = tuple(int(p.name[7:]) for p in dirs)
+    first = [p / "runs" / run_name("direct", "full", 0) for p in dirs if (p / "runs" / "direct-full-s0").is_dir()]
+    if not first:
+        raise RunError(f"{out} has no trained runs: nothing to report")
+    seeds = 0
+    while (first[0].parent / run_name("direct", "full", seeds) / "config.json").is_file():
+        seeds += 1
+    episodes = saved_episodes(first[0].parent.parent, first[0].name)
+    return budgets, load_run_config(first[0]).env.num_envs, seeds, episodes
 
 
 def budget_values(cfg: SweepConfig, budget: int, metric: str) -> np.ndarray:

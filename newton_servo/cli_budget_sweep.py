@@ -37,24 +37,34 @@ def main(argv: list[str]) -> int:
                    help="env-steps per run, e.g. 5M 10M 20M (default "
                         f"{' '.join(f'{b // 1_000_000}M' for b in CPU_BUDGETS)} on CPU, "
                         f"{' '.join(f'{b // 1_000_000}M' for b in GPU_BUDGETS)} on GPU)")
-    p.add_argument("--seeds", type=positive_int, default=d.seeds)
+    p.add_argument("--seeds", type=positive_int, default=None, help=f"training seeds (default {d.seeds}; with "
+                   "--report-only, those of the runs in --out)")
     p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
-    p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help=f"episodes per evaluation run (default {d.episodes}; with --report-only, those of the evaluations)")
     p.add_argument("--device", default="auto")
     p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
     p.add_argument("--out", default=d.out)
     p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
                    help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
                         f"with status {EXIT_PARTIAL}; the same command again continues")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite the table, figure and summary of the finished sweep in --out from its files, training "
+                        "and evaluating nothing; --budgets and --num-envs default to its folders' and runs'")
     args = p.parse_args(argv)
-    from newton_servo.budget_sweep import run_sweep  # noqa: PLC0415
+    from newton_servo.budget_sweep import report_only, run_sweep, saved_sweep  # noqa: PLC0415
     from newton_servo.train import resolve_device  # noqa: PLC0415
 
+    if args.report_only:
+        budgets, num_envs, seeds, episodes = saved_sweep(args.out)
+        cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or budgets), seeds=args.seeds or seeds,
+                          num_envs=args.num_envs or num_envs, episodes=args.episodes or episodes)
+        return _print_result(report_only(cfg), cfg)
     device = resolve_device(args.device)
     gpu = device.startswith("cuda")
     cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or (GPU_BUDGETS if gpu else CPU_BUDGETS)),
-                      seeds=args.seeds, num_envs=args.num_envs or (4096 if gpu else 1024), device=device,
-                      episodes=args.episodes, jobs=args.jobs or (8 if gpu else 1),
+                      seeds=args.seeds or d.seeds, num_envs=args.num_envs or (4096 if gpu else 1024), device=device,
+                      episodes=args.episodes or d.episodes, jobs=args.jobs or (8 if gpu else 1),
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
     result = run_sweep(cfg)
     if "left" in result:
@@ -63,6 +73,10 @@ def main(argv: list[str]) -> int:
         print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
               "run the same command again to continue")
         return EXIT_PARTIAL
+    return _print_result(result, cfg)
+
+
+def _print_result(result: dict, cfg) -> int:
     b = result["converged"]
     print(f"[newton-servo] wrote budget_sweep.md, .csv and .png to {cfg.out}; smallest converged budget: "
           + (f"{b:,} env-steps" if b is not None and b != max(cfg.budgets) else

@@ -67,6 +67,23 @@ def check_finished_work(cfg: StudyConfig) -> None:
     check_finished_evals(cfg)
 
 
+def report_only(cfg: StudyConfig) -> dict:
+    """Rewrite the tables, figure and report of a finished study from its files, training and evaluating nothing (no
+    GPU needed): for a study made on another machine, or after a change to the report's code."""
+    from newton_servo.runio import RunError  # noqa: PLC0415
+    from newton_servo.study_jobs import eval_path  # noqa: PLC0415
+    from newton_servo.study_report import write_outputs  # noqa: PLC0415
+
+    check_finished_work(cfg)
+    runs = sum(not run_done(pathlib.Path(cfg.out) / "runs" / run_name(*j)) for j in training_jobs(cfg))
+    evals = sum(not eval_path(cfg, a, c).is_file() for a, c in eval_jobs(cfg))
+    if runs or evals:
+        raise RunError(f"{cfg.out} is not a finished study ({runs} training runs and {evals} evaluations missing; the "
+                       "figure needs each run's curves.csv): run reproduce.py without --report-only")
+    timing_path = pathlib.Path(cfg.out) / "timing.json"
+    return write_outputs(cfg, json.loads(timing_path.read_text()) if timing_path.is_file() else {})
+
+
 def job_device(cfg: StudyConfig, index: int) -> str:
     """The device of the index-th training run: spread over `gpus` CUDA devices, else the study's device."""
     if cfg.device.startswith("cuda") and cfg.gpus > 1:

@@ -39,6 +39,17 @@ def eval_done(cfg: StudyConfig, agent: str, cond: str) -> bool:
     return path.is_file() and saved_settings(path) == current_settings(cfg.device)
 
 
+def saved_episodes(out: pathlib.Path, agent: str) -> int:
+    """The episodes of `agent`'s static evaluation in the study folder `out` (RunError if there is none)."""
+    from newton_servo.runio import RunError  # noqa: PLC0415
+
+    path = out / "evals" / f"{agent}__static.json"
+    try:
+        return int(json.loads(path.read_text())["config"]["eval"]["episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise RunError(f"{path} is missing or not an evaluation result: nothing to report") from None
+
+
 def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
     """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
     from newton_servo.runio import RunError  # noqa: PLC0415

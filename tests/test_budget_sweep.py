@@ -89,6 +89,15 @@ def test_sweep_end_to_end_skips_what_is_done_and_stops_in_parts(tmp_path, repo_r
     again = subprocess.run(cmd, cwd=repo_root, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "to train" not in again.stdout  # nothing trained or evaluated again
     assert json.loads((out / "timing.json").read_text()) == timing
+    (out / "budget_sweep.md").unlink()
+    only = subprocess.run([sys.executable, "scripts/budget_sweep.py", "--report-only", "--out", str(out)], cwd=repo_root,
+                          capture_output=True, text=True, timeout=600)
+    assert only.returncode == 0 and (out / "budget_sweep.md").read_text().count("\n| 768 | 1 |") == 1, only.stderr
+    assert json.loads((out / "timing.json").read_text()) == timing  # nothing trained or evaluated
+    (out / "budget_768" / "evals" / "direct-full-s1__static.json").unlink()
+    only = subprocess.run([sys.executable, "scripts/budget_sweep.py", "--report-only", "--out", str(out)], cwd=repo_root,
+                          capture_output=True, text=True, timeout=600)
+    assert only.returncode == 2 and "no evaluation for budget 768 seed 1" in only.stderr
     with pytest.raises(RunError, match="trained with"):  # a different number of environments is refused
         from newton_servo.budget_sweep import run_sweep
 

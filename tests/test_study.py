@@ -60,6 +60,20 @@ def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     commit = commits.pop()
     assert f"Training runs made at commit {commit.split('+')[0]} (14 runs" in report  # '+dirty' said in words there
     assert f"evaluations made at commit {commit.split('+')[0]} ({len(evals)} evaluations" in report
+    # --report-only rewrites the outputs from the files (settings read from the runs), training and evaluating nothing
+    (out / "REPORT.md").unlink()
+    (out / "table3_motion.md").unlink()
+    only = subprocess.run([sys.executable, "scripts/reproduce.py", "--report-only", "--out", str(out)], cwd=repo_root,
+                          capture_output=True, text=True, timeout=600)
+    assert only.returncode == 0, only.stdout[-2000:] + only.stderr[-2000:]
+    assert (out / "table3_motion.md").is_file() and "768 env-steps per training run (32 environments" in (
+        out / "REPORT.md").read_text()
+    assert {p: p.stat().st_mtime_ns for p in evals} == stamp and json.loads((out / "timing.json").read_text()) == timing
+    moved = evals[-1].rename(evals[-1].with_suffix(".bak"))
+    only = subprocess.run([sys.executable, "scripts/reproduce.py", "--report-only", "--out", str(out)], cwd=repo_root,
+                          capture_output=True, text=True, timeout=600)
+    assert only.returncode == 2 and "1 evaluations missing" in only.stderr
+    moved.rename(evals[-1])
     # an evaluation made in another environment is work left: a part that stops before redoing it says so
     stale = json.loads(evals[0].read_text())
     stale["config"]["env"]["sim"]["solver"] = "xpbd"
