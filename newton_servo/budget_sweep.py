@@ -30,7 +30,7 @@ from newton_servo.config import REPO_ROOT
 from newton_servo.runio import RunError, atomic_write_bytes, atomic_write_text, short_revision
 from newton_servo.study import check_run_settings, record_eval_part, run_done, stop_on_signals, train_all, write_timing
 from newton_servo.study_eval import check_finished_evals, eval_done, run_evaluations, saved_episodes
-from newton_servo.study_jobs import Deadline, StudyConfig, log, run_name
+from newton_servo.study_jobs import Deadline, StudyConfig, log, run_name, saved_seeds
 from newton_servo.study_record import machines, parts_table
 from newton_servo.study_stats import ALPHA, finite, ms, percent, table
 
@@ -142,11 +142,8 @@ def saved_sweep(out: str) -> tuple[tuple[int, ...], int, int, int]:
     first = [p / "runs" / run_name("direct", "full", 0) for p in dirs if (p / "runs" / "direct-full-s0").is_dir()]
     if not first:
         raise RunError(f"{out} has no trained runs: nothing to report")
-    seeds = 0
-    while (first[0].parent / run_name("direct", "full", seeds) / "config.json").is_file():
-        seeds += 1
     episodes = saved_episodes(first[0].parent.parent, first[0].name)
-    return budgets, load_run_config(first[0]).env.num_envs, seeds, episodes
+    return budgets, load_run_config(first[0]).env.num_envs, saved_seeds(first[0].parent), episodes
 
 
 def budget_values(cfg: SweepConfig, budget: int, metric: str) -> np.ndarray:

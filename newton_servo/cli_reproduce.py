@@ -44,7 +44,8 @@ def main(argv: list[str]) -> int:
         return _print_result(report_only(cfg), cfg)
     device = resolve_device(args.device)
     gpu = device.startswith("cuda")
-    cfg = StudyConfig(out=args.out, seeds=args.seeds or d.seeds, budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET), device=device,
+    cfg = StudyConfig(out=args.out, seeds=args.seeds or d.seeds, device=device,
+                      budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET),
                       num_envs=args.num_envs or (4096 if gpu else 1024), episodes=args.episodes or d.episodes,
                       jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus,
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
@@ -72,17 +73,15 @@ def _saved_settings(out: str) -> tuple[int, int, int, int]:
 
     from newton_servo.runio import RunError  # noqa: PLC0415
     from newton_servo.study_eval import saved_episodes  # noqa: PLC0415
-    from newton_servo.study_jobs import run_name  # noqa: PLC0415
+    from newton_servo.study_jobs import run_name, saved_seeds  # noqa: PLC0415
     from newton_servo.train import load_run_config  # noqa: PLC0415
 
     run_dir = pathlib.Path(out) / "runs" / run_name("direct", "full", 0)
     if not (run_dir / "config.json").is_file():
         raise RunError(f"{out} has no study runs ({run_dir} is missing): nothing to report")
     saved = load_run_config(run_dir)
-    seeds = 0
-    while (run_dir.parent / run_name("direct", "full", seeds) / "config.json").is_file():
-        seeds += 1
-    return saved.budget_env_steps, saved.env.num_envs, seeds, saved_episodes(pathlib.Path(out), run_dir.name)
+    return (saved.budget_env_steps, saved.env.num_envs, saved_seeds(run_dir.parent),
+            saved_episodes(pathlib.Path(out), run_dir.name))
 
 
 def entry() -> int:

@@ -67,6 +67,15 @@ def run_name(curriculum: str, obs: str, seed: int) -> str:
     return f"{curriculum}-{obs}-s{seed}"
 
 
+def saved_seeds(runs: pathlib.Path) -> int:
+    """How many seeds of Direct PPO (full observation) have a run in the `runs` folder: seeds 0, 1, ... up to the
+    first one missing."""
+    seeds = 0
+    while (runs / run_name("direct", "full", seeds) / "config.json").is_file():
+        seeds += 1
+    return seeds
+
+
 def training_jobs(cfg: StudyConfig) -> list[tuple[str, str, int]]:
     jobs = [(c, "full", s) for c in CURRICULA for s in range(cfg.seeds)]
     jobs += [("direct", o, s) for o in ABLATIONS[1:] for s in range(cfg.seeds)]
