@@ -8,9 +8,10 @@ import argparse
 from newton_servo.cli import EXIT_PARTIAL, ArgumentParser, positive_float, positive_int, run_main
 
 CPU_BUDGETS = (1_000_000, 2_000_000, 4_000_000, 8_000_000)
-"""Default budgets on a CPU [env-steps]: about 40 min for 5 seeds on 2 cores."""
+"""Default budgets on a CPU [env-steps]: an estimated 37 min for 5 seeds on 2 cores (from the CPU study's 117 s per
+4 M run; this sweep has not been run on a CPU)."""
 GPU_BUDGETS = (5_000_000, 10_000_000, 20_000_000, 40_000_000, 80_000_000)
-"""Default budgets on a GPU [env-steps], around the study's 40 M: about 6 min for 5 seeds on an H100."""
+"""Default budgets on a GPU [env-steps], around the study's 40 M: 6.1 min of training for 5 seeds on an H100."""
 
 
 def budget(text: str) -> int:
