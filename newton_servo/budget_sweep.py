@@ -17,21 +17,29 @@ ALPHA), and so is every larger budget; the converged budget is the smallest such
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import pathlib
-import signal
 import time
 
 import numpy as np
 
 from newton_servo.config import REPO_ROOT
-from newton_servo.runio import RunError, atomic_write_bytes, atomic_write_text, short_revision
-from newton_servo.study import check_run_settings, record_eval_part, run_done, stop_on_signals, train_all, write_timing
+from newton_servo.runio import RunError, atomic_write_text, short_revision
+from newton_servo.study import (
+    check_run_settings,
+    read_timing,
+    record_eval_part,
+    run_done,
+    stop_on_signals,
+    study_signals,
+    train_all,
+    write_timing,
+)
 from newton_servo.study_eval import check_finished_evals, eval_done, run_evaluations, saved_episodes
 from newton_servo.study_jobs import Deadline, StudyConfig, log, run_name, saved_seeds
 from newton_servo.study_record import machines, parts_table
+from newton_servo.study_report import save_figure
 from newton_servo.study_stats import ALPHA, finite, ms, percent, table
 
 CONVERGED_GAP_PCT = 2.0
@@ -83,18 +91,16 @@ def run_sweep(cfg: SweepConfig, quiet: bool = False) -> dict:
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     timing_path = out / "timing.json"
-    timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    timing = read_timing(out)
     subs = [budget_study(cfg, b) for b in sorted(cfg.budgets)]
     for sub in subs:  # before any training: a mismatch is an error now, not after hours
         for s in range(cfg.seeds):
             check_run_settings(sub, pathlib.Path(sub.out) / "runs" / run_name("direct", "full", s))
         check_finished_evals(sub)
-    t0 = time.time()
-    deadline = Deadline(t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf"))
+    deadline = Deadline.after(cfg.stop_after_s)
     procs: set = set()
-    signals = (signal.SIGTERM,) if cfg.jobs == 1 else (signal.SIGTERM, signal.SIGINT)
     train_left = 0
-    with stop_on_signals(deadline, procs, signals):
+    with stop_on_signals(deadline, procs, study_signals(cfg.jobs)):
         for sub in subs:
             jobs = [("direct", "full", s) for s in range(cfg.seeds)
                     if not run_done(pathlib.Path(sub.out) / "runs" / run_name("direct", "full", s))]
@@ -126,8 +132,7 @@ def report_only(cfg: SweepConfig) -> dict:
     if missing:
         raise RunError(f"{cfg.out} is not a finished sweep (no evaluation for budget {', '.join(missing)}): run "
                        "budget_sweep.py without --report-only")
-    timing_path = pathlib.Path(cfg.out) / "timing.json"
-    return write_outputs(cfg, json.loads(timing_path.read_text()) if timing_path.is_file() else {})
+    return write_outputs(cfg, read_timing(cfg.out))
 
 
 def saved_sweep(out: str) -> tuple[tuple[int, ...], int, int, int]:
@@ -205,8 +210,8 @@ def write_outputs(cfg: SweepConfig, timing: dict) -> dict:
         answer = ("none: the largest budget's reward is below the best budget's by more than the bound or shown lower, "
                   "so the reward has not settled across these budgets")
     elif smallest == budgets[-1]:
-        answer = (f"only the largest budget, {smallest:,} env-steps, passes the rule: a larger one may still do better, "
-                  "so convergence is not shown")
+        answer = (f"only the largest budget, {smallest:,} env-steps, passes the rule: a larger one may still do "
+                  "better, so convergence is not shown")
     else:
         answer = f"**{smallest:,} env-steps** ({iters[smallest]} iterations at {cfg.num_envs:,} environments)"
     text = "\n".join([
@@ -260,8 +265,4 @@ def plot_sweep(cfg: SweepConfig, path: pathlib.Path) -> None:
         ax.set_xlabel("budget [M env-steps]")
         ax.set_title(title)
     fig.suptitle(f"Direct PPO against its budget: mean and one std over {cfg.seeds} seeds (grey: each seed)")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import argparse
 
-from newton_servo.cli import EXIT_PARTIAL, ArgumentParser, positive_float, positive_int, run_main
+from newton_servo.cli import ArgumentParser, run_main
+from newton_servo.cli_reproduce import add_part_arguments, print_left
 
 CPU_BUDGETS = (1_000_000, 2_000_000, 4_000_000, 8_000_000)
 """Default budgets on a CPU [env-steps]: an estimated 37 min for 5 seeds on 2 cores (from the CPU study's 117 s per
@@ -38,20 +39,7 @@ def main(argv: list[str]) -> int:
                    help="env-steps per run, e.g. 5M 10M 20M (default "
                         f"{' '.join(f'{b // 1_000_000}M' for b in CPU_BUDGETS)} on CPU, "
                         f"{' '.join(f'{b // 1_000_000}M' for b in GPU_BUDGETS)} on GPU)")
-    p.add_argument("--seeds", type=positive_int, default=None, help=f"training seeds (default {d.seeds}; with "
-                   "--report-only, those of the runs in --out)")
-    p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
-    p.add_argument("--episodes", type=positive_int, default=None,
-                   help=f"episodes per evaluation run (default {d.episodes}; with --report-only, those of the evaluations)")
-    p.add_argument("--device", default="auto")
-    p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
-    p.add_argument("--out", default=d.out)
-    p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
-                   help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
-                        f"with status {EXIT_PARTIAL}; the same command again continues")
-    p.add_argument("--report-only", action="store_true",
-                   help="rewrite the table, figure and summary of the finished sweep in --out from its files, training "
-                        "and evaluating nothing; --budgets and --num-envs default to its folders' and runs'")
+    add_part_arguments(p, d, "the table, figure and summary of the finished sweep", "--budgets and --num-envs")
     args = p.parse_args(argv)
     from newton_servo.budget_sweep import report_only, run_sweep, saved_sweep  # noqa: PLC0415
     from newton_servo.train import resolve_device  # noqa: PLC0415
@@ -68,13 +56,7 @@ def main(argv: list[str]) -> int:
                       episodes=args.episodes or d.episodes, jobs=args.jobs or (8 if gpu else 1),
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
     result = run_sweep(cfg)
-    if "left" in result:
-        left = result["left"]
-        why = f"after {args.stop_after:g} min" if left["why"] == "time" else "on a signal"
-        print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
-              "run the same command again to continue")
-        return EXIT_PARTIAL
-    return _print_result(result, cfg)
+    return print_left(result["left"], args.stop_after) if "left" in result else _print_result(result, cfg)
 
 
 def _print_result(result: dict, cfg) -> int:

@@ -16,23 +16,10 @@ def main(argv: list[str]) -> int:
     d = StudyConfig()
     p = ArgumentParser(prog="reproduce.py", description="Run the paper's study: trainings, evaluations, tables, "
                                                         "figure and REPORT.md. A finished part is found and skipped.")
-    p.add_argument("--seeds", type=positive_int, default=None, help=f"training seeds (default {d.seeds}; with "
-                   "--report-only, those of the runs in --out)")
     p.add_argument("--budget", type=positive_int, default=None,
                    help=f"env-steps per training run (default {CPU_BUDGET:,} on CPU, {GPU_BUDGET:,} on GPU)")
-    p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
-    p.add_argument("--episodes", type=positive_int, default=None,
-                   help=f"episodes per evaluation run (default {d.episodes}; with --report-only, those of the evaluations)")
-    p.add_argument("--device", default="auto")
-    p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
     p.add_argument("--gpus", type=positive_int, default=1, help="spread the training runs over this many GPUs")
-    p.add_argument("--out", default=d.out)
-    p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
-                   help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
-                        f"with status {EXIT_PARTIAL}; the same command again continues. For time-limited slots")
-    p.add_argument("--report-only", action="store_true",
-                   help="rewrite the tables, figure and REPORT.md of the finished study in --out from its files, "
-                        "training and evaluating nothing (no GPU needed); --budget and --num-envs default to its runs'")
+    add_part_arguments(p, d, "the tables, figure and REPORT.md of the finished study", "--budget and --num-envs")
     args = p.parse_args(argv)
     from newton_servo.study import report_only, run_study  # noqa: PLC0415
     from newton_servo.train import resolve_device  # noqa: PLC0415
@@ -50,13 +37,36 @@ def main(argv: list[str]) -> int:
                       jobs=args.jobs or (8 * args.gpus if gpu else 1), gpus=args.gpus,
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
     result = run_study(cfg)
-    if "left" in result:
-        left = result["left"]
-        why = f"after {args.stop_after:g} min" if left.get("why") == "time" else "on a signal"
-        print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
-              "run the same command again to continue")
-        return EXIT_PARTIAL
-    return _print_result(result, cfg)
+    return print_left(result["left"], args.stop_after) if "left" in result else _print_result(result, cfg)
+
+
+def add_part_arguments(p: ArgumentParser, d, outputs: str, saved: str) -> None:
+    """The arguments that the study and the budget sweep share: seeds, sizes, device, runs at once, the output
+    folder, parts (--stop-after) and --report-only (rewriting `outputs`; `saved` default to the folder's). `d` is
+    the command's default config."""
+    p.add_argument("--seeds", type=positive_int, default=None, help=f"training seeds (default {d.seeds}; with "
+                   "--report-only, those of the runs in --out)")
+    p.add_argument("--num-envs", type=positive_int, default=None, help="training environments (1024 CPU, 4096 GPU)")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help=f"episodes per evaluation run (default {d.episodes}; with --report-only, those of the "
+                        "evaluations)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--jobs", type=positive_int, default=None, help="training runs at once (default 1 CPU, 8 GPU)")
+    p.add_argument("--out", default=d.out)
+    p.add_argument("--stop-after", type=positive_float, default=None, metavar="MIN",
+                   help="start no new training run or evaluation after MIN minutes (those running finish) and exit "
+                        f"with status {EXIT_PARTIAL}; the same command again continues. For time-limited slots")
+    p.add_argument("--report-only", action="store_true",
+                   help=f"rewrite {outputs} in --out from its files, training and evaluating nothing (no GPU needed); "
+                        f"{saved} default to its runs'")
+
+
+def print_left(left: dict, stop_after: float | None) -> int:
+    """Say what a part that stopped early left to do, and return the exit status for it."""
+    why = f"after {stop_after:g} min" if left.get("why") == "time" else "on a signal"
+    print(f"[newton-servo] stopped {why}: {left['train']} training runs and {left['eval']} evaluations left; "
+          "run the same command again to continue")
+    return EXIT_PARTIAL
 
 
 def _print_result(result: dict, cfg) -> int:

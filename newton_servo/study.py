@@ -80,8 +80,7 @@ def report_only(cfg: StudyConfig) -> dict:
     if runs or evals:
         raise RunError(f"{cfg.out} is not a finished study ({runs} training runs and {evals} evaluations missing; the "
                        "figure needs each run's curves.csv): run reproduce.py without --report-only")
-    timing_path = pathlib.Path(cfg.out) / "timing.json"
-    return write_outputs(cfg, json.loads(timing_path.read_text()) if timing_path.is_file() else {})
+    return write_outputs(cfg, read_timing(cfg.out))
 
 
 def job_device(cfg: StudyConfig, index: int) -> str:
@@ -157,14 +156,11 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     timing_path = out / "timing.json"
-    timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
-    t0 = time.time()
-    deadline = Deadline(t0 + cfg.stop_after_s if cfg.stop_after_s is not None else float("inf"))
+    timing = read_timing(out)
+    deadline = Deadline.after(cfg.stop_after_s)
     procs: set = set()
-    # Ctrl-C too where the runs are subprocesses; one run in this process stops at once on Ctrl-C, as before
-    signals = (signal.SIGTERM,) if cfg.jobs == 1 else (signal.SIGTERM, signal.SIGINT)
     check_finished_work(cfg)  # before any training: a mismatch is an error now, not after hours
-    with stop_on_signals(deadline, procs, signals):
+    with stop_on_signals(deadline, procs, study_signals(cfg.jobs)):
         jobs = [j for j in training_jobs(cfg) if not run_done(out / "runs" / run_name(*j))]
         _log(f"{len(training_jobs(cfg)) - len(jobs)} of {len(training_jobs(cfg))} training runs already done; "
              f"{len(jobs)} to go ({min(cfg.jobs, len(jobs))} at once, {cfg.budget_env_steps:,} env-steps each, "
@@ -233,6 +229,12 @@ def train_all(cfg: StudyConfig, jobs: list, quiet: bool, deadline: Deadline, pro
     return sum(w is None for w in walls)
 
 
+def study_signals(jobs: int) -> tuple:
+    """The signals that stop a study: SIGTERM, and Ctrl-C too where the runs are subprocesses (one run in this
+    process stops at once on Ctrl-C)."""
+    return (signal.SIGTERM,) if jobs == 1 else (signal.SIGTERM, signal.SIGINT)
+
+
 @contextlib.contextmanager
 def stop_on_signals(deadline: Deadline, procs: set, signals=(signal.SIGTERM,)):
     """While the study runs, the first of `signals` starts nothing more and sends SIGTERM to the training
@@ -279,6 +281,12 @@ def stamp(cfg: StudyConfig, started: float) -> dict:
 
 def _clock(t: float) -> str:
     return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t))
+
+
+def read_timing(out) -> dict:
+    """The timing record of the study (or sweep) in folder `out`; empty where there is none yet."""
+    path = pathlib.Path(out) / "timing.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def write_timing(path, timing) -> None:

@@ -117,5 +117,10 @@ class Deadline:
     at: float = float("inf")
     stop: threading.Event = dataclasses.field(default_factory=threading.Event)
 
+    @classmethod
+    def after(cls, seconds: float | None) -> Deadline:
+        """`seconds` [s] from now; None: never (only a signal stops the work)."""
+        return cls(time.time() + seconds if seconds is not None else float("inf"))
+
     def passed(self) -> bool:
         return self.stop.is_set() or time.time() >= self.at

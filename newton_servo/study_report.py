@@ -143,6 +143,13 @@ def plot_curves(cfg: StudyConfig, path: pathlib.Path) -> None:
     axes[0].legend()
     seeds = f"{max(counts)}" if len(counts) == 1 else f"{min(counts)}-{max(counts)}"
     fig.suptitle(f"Equal-budget training, mean and one std over {seeds} seeds (each curriculum on its own task)")
+    save_figure(fig, path)
+
+
+def save_figure(fig, path: pathlib.Path) -> None:
+    """Lay out `fig`, write it as a PNG (atomically) and close it."""
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
