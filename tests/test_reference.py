@@ -1,0 +1,56 @@
+"""Behaviour pinned by the reference fixtures (tests/reference.py, made before the package was split into layers):
+the traces replay bit for bit, the fixture run folder evaluates to its recorded numbers, the tuners' numbers are
+unchanged, and the committed study's tables re-render from its evaluation files."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from conftest import make_env
+from reference import CEM_SCORE, FIXTURES, GRADIENT, RUN, RUN_EVAL, TRACES, cem_score, gradient, record_trace
+
+NUMBERS = json.loads((FIXTURES / "reference_numbers.json").read_text())
+
+
+@pytest.mark.parametrize("name", list(TRACES))
+def test_trace_replays_bit_for_bit(name):
+    spec = TRACES[name]
+    ref = np.load(FIXTURES / f"trace_{name}.npz")
+    env = make_env(spec["num_envs"], "cpu", seed=spec["seed"], **spec["changes"])
+    got = record_trace(env, ref["actions"])
+    for key in ("policy", "critic", "reward", "done", "time_out", "log"):
+        np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
+    assert ref["done"].sum() > 50 and (name == "default" or ref["time_out"].sum() > 0)  # resets happen in the trace
+
+
+def test_fixture_run_evaluates_to_its_recorded_numbers():
+    from newton_servo.agents import PolicyAgent
+    from newton_servo.config import EnvConfig
+    from newton_servo.evaluate import EvalConfig, evaluate_agent
+
+    agent = PolicyAgent(RUN / "model_2.pt", "cpu")
+    res = evaluate_agent(lambda env: agent, EnvConfig(device="cpu", obs=agent.obs), EvalConfig(**RUN_EVAL),
+                         progress=False)
+    assert json.loads(json.dumps(res["metrics"])) == NUMBERS["run_eval"]
+
+
+def test_tuners_give_their_recorded_numbers():
+    assert cem_score() == NUMBERS["cem_score"], CEM_SCORE
+    assert gradient() == NUMBERS["gradient"], GRADIENT
+
+
+@pytest.mark.parametrize("out", ["results", "results/cpu_study"])
+def test_committed_study_tables_rerender_from_its_evaluations(repo_root, out):
+    from newton_servo.study_jobs import StudyConfig
+    from newton_servo.study_report import build_tables
+
+    folder = pathlib.Path(repo_root) / out
+    tables = build_tables(StudyConfig(out=str(folder), seeds=5))
+    assert len(tables) == 5
+    for name, (md, csv_text) in tables.items():
+        assert (folder / f"{name}.md").read_text() == md + "\n", name
+        assert (folder / f"{name}.csv").read_bytes() == csv_text.encode(), name
