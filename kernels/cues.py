@@ -14,6 +14,8 @@ import math
 import numpy as np
 import warp as wp
 
+from newton_servo.kernels.rasterize import rows_per_env
+
 
 @wp.func
 def matches_target(rgba: wp.uint32, target_hue_deg: float, hue_tol_deg: float, min_chroma: float) -> bool:
@@ -119,8 +121,6 @@ def finalize_cues(
 
 def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, moments, cue, pixel_count):
     """Launcher of `accumulate_target_moments` then `finalize_cues`; `pcfg` is a `PerceptionConfig`."""
-    from newton_servo.kernels.rasterize import rows_per_env  # noqa: PLC0415
-
     n, height, width = color.shape
     dev = color.device
     moments.zero_()

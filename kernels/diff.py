@@ -137,3 +137,27 @@ def accumulate_servo_loss(
     wp.atomic_add(terms, env, 3, t3)
     wp.atomic_add(terms, env, 4, t4)
     wp.atomic_add(loss, 0, -scale * (t0 + t1 + t2 + t3 + t4))
+
+
+def launch_compute_analytic_cue(cam_xform_w, target_pos_w, intrinsics, radius: float, width: int, height: int,
+                                depth_range_m: float, edge_softness_px: float, cue) -> None:
+    """Launcher of `compute_analytic_cue`."""
+    wp.launch(compute_analytic_cue, dim=cue.shape[0],
+              inputs=[cam_xform_w, target_pos_w, intrinsics, radius, width, height, depth_range_m, edge_softness_px],
+              outputs=[cue], device=cue.device)
+
+
+def launch_compute_servo_action(body: dict, cue, cue_prev, has_prev: float, gains, signs, sign_d: float,
+                                use_depth: float, a_hover: float, desired_depth_norm: float, policy_dt_s: float,
+                                thrust_limit: float, moment_limit: float, action) -> None:
+    """Launcher of `compute_servo_action`; `body` holds the body-state arrays by name."""
+    wp.launch(compute_servo_action, dim=action.shape[0],
+              inputs=[body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, cue_prev, has_prev, gains, signs,
+                      sign_d, use_depth, a_hover, desired_depth_norm, policy_dt_s, thrust_limit, moment_limit],
+              outputs=[action], device=action.device)
+
+
+def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, loss, terms) -> None:
+    """Launcher of `accumulate_servo_loss`; `body` holds the body-state arrays by name."""
+    wp.launch(accumulate_servo_loss, dim=cue.shape[0], inputs=[body["pos_w"], body["ang_vel_b"], cue, consts, scale],
+              outputs=[loss, terms], device=cue.device)

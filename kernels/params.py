@@ -2,7 +2,8 @@
 
 `RuntimeParams` lives in a one-element device array, so a curriculum or an evaluation condition can
 change it between steps without a rebuild and without invalidating a captured CUDA graph.
-`TaskConsts` is fixed for the life of an environment and passed by value.
+`TaskConsts` is fixed for the life of an environment and passed by value. Both are filled from the run
+config by field name (`newton_servo.sim.task_params`), so a field added here must exist there.
 """
 
 from __future__ import annotations
@@ -61,35 +62,3 @@ class TaskConsts:
     weight_height: float
     success_center_error: float
     success_depth_error_m: float
-
-
-# Layout of the per-episode record (N, EPISODE_FIELDS): reward terms first, in REWARD_TERMS order.
-EP_CENTER = wp.constant(0)
-EP_DEPTH = wp.constant(1)
-EP_VISIBLE = wp.constant(2)
-EP_ANG_VEL = wp.constant(3)
-EP_HEIGHT = wp.constant(4)
-EP_REWARD = wp.constant(5)
-EP_LENGTH = wp.constant(6)
-EP_VISIBLE_STEPS = wp.constant(7)
-EP_CENTER_ERR_SUM = wp.constant(8)
-EP_DEPTH_ERR_SUM = wp.constant(9)
-EP_SUCCESS_STEPS = wp.constant(10)
-EP_TIME_OUT = wp.constant(11)
-EP_DIVERGED = wp.constant(12)
-EPISODE_FIELDS = 13
-EPISODE_FIELD_NAMES = (
-    "center",
-    "depth",
-    "visible",
-    "ang_vel",
-    "height",
-    "reward",
-    "length",
-    "visible_steps",
-    "center_error_sum",
-    "depth_error_sum",
-    "success_steps",
-    "time_out",
-    "diverged",
-)

@@ -1,25 +1,15 @@
-"""Task kernels: target motion, rewards and terminations, resets, observations (SPEC 1, 3, 4, 7)."""
+"""Task kernels: target motion, resets and observations (SPEC 1, 3, 7); rewards are in `rewards.py`."""
 
 from __future__ import annotations
 
 import warp as wp
 
-from newton_servo.kernels.body_state import is_finite_transform
-from newton_servo.kernels.params import (
-    EP_CENTER_ERR_SUM,
-    EP_DEPTH_ERR_SUM,
-    EP_LENGTH,
-    EP_DIVERGED,
-    EP_REWARD,
-    EP_SUCCESS_STEPS,
-    EP_TIME_OUT,
-    EP_VISIBLE_STEPS,
-    EPISODE_FIELDS,
-    MOTION_HELIX,
-    MOTION_LATERAL,
-    RuntimeParams,
-    TaskConsts,
-)
+from newton_servo.kernels.params import MOTION_HELIX, MOTION_LATERAL, RuntimeParams, TaskConsts
+from newton_servo.kernels.records import EPISODE_FIELDS, OBS_FULL_DIM
+
+PRIVILEGED_DIM = 5
+"""Critic extras: target position in the body frame (3, known even when the target is out of view), the
+noise-free normalised cue depth (0 when not visible) and visibility."""
 
 
 @wp.func
@@ -71,125 +61,6 @@ def move_targets(
     b = env * bodies_per_world + target_body
     body_q[b] = wp.transform(target_anchor_w[env] + target_offset_w(p, t), wp.quat_identity())
     body_qd[b] = wp.spatial_vector(target_velocity_w(p, t), wp.vec3(0.0, 0.0, 0.0))
-
-
-@wp.kernel
-def compute_rewards(
-    body_q: wp.array[wp.transform],
-    body_qd: wp.array[wp.spatial_vector],
-    bodies_per_world: int,
-    drone_body: int,
-    pos_w: wp.array[wp.vec3],
-    ang_vel_b: wp.array[wp.vec3],
-    gravity_b: wp.array[wp.vec3],
-    cue: wp.array[wp.vec4],
-    consts: TaskConsts,
-    # in/out
-    episode_length: wp.array[wp.int32],
-    ep_acc: wp.array2d[wp.float32],
-    episodes_done: wp.array[wp.int32],
-    # outputs
-    reward: wp.array[wp.float32],
-    terms: wp.array2d[wp.float32],
-    done: wp.array[wp.float32],
-    time_out: wp.array[wp.float32],
-    ep_last: wp.array2d[wp.float32],
-    ep_first: wp.array2d[wp.float32],
-    step_log: wp.array[wp.float32],
-):
-    """Reward terms x weight x dt, died vs time-out, per-episode sums; finished episodes go to the logs.
-
-    A diverged state (non-finite, or beyond the divergence bounds) scores zero and ends the episode."""
-    env = wp.tid()
-    b = env * bodies_per_world + drone_body
-    qd = body_qd[b]
-    finite = is_finite_transform(body_q[b])
-    for k in range(6):
-        if not wp.isfinite(qd[k]):
-            finite = False
-    if finite:  # a finite but blown-up state (explicit integration at huge rates) is a divergence too
-        if wp.length(wp.spatial_bottom(qd)) > consts.max_ang_vel_rad_s:
-            finite = False
-        if wp.length(wp.spatial_top(qd)) > consts.max_lin_vel_mps:
-            finite = False
-    length = episode_length[env] + 1
-    c = cue[env]
-    visible = float(0.0)
-    if c[3] > 0.5:
-        visible = 1.0
-    depth_m = c[2] * consts.depth_range_m
-    center_err = wp.sqrt(c[0] * c[0] + c[1] * c[1])
-    depth_err = wp.abs(depth_m - consts.desired_depth_m)
-    h = pos_w[env][2]
-    r_center = visible * wp.exp(-(c[0] * c[0] + c[1] * c[1]) / (consts.center_scale * consts.center_scale))
-    r_depth = visible * wp.exp(-depth_err / consts.depth_scale_m)
-    w = ang_vel_b[env]
-    r_ang = wp.dot(w, w)
-    r_height = float(0.0)
-    if h < consts.safe_height_min_m:
-        r_height = (consts.safe_height_min_m - h) * (consts.safe_height_min_m - h)
-    elif h > consts.safe_height_max_m:
-        r_height = (h - consts.safe_height_max_m) * (h - consts.safe_height_max_m)
-    dt = consts.policy_dt_s
-    t0 = consts.weight_center * r_center * dt
-    t1 = consts.weight_depth * r_depth * dt
-    t2 = consts.weight_visible * visible * dt
-    t3 = -consts.weight_ang_vel * r_ang * dt
-    t4 = -consts.weight_height * r_height * dt
-    died = False
-    success = 0.0
-    if not finite:
-        t0 = 0.0
-        t1 = 0.0
-        t2 = 0.0
-        t3 = 0.0
-        t4 = 0.0
-        visible = 0.0
-        died = True
-    else:
-        up_z = -gravity_b[env][2]
-        died = h < consts.min_height_m or h > consts.max_height_m or up_z < consts.min_up_z
-        if visible > 0.0 and center_err < consts.success_center_error and depth_err < consts.success_depth_error_m:
-            success = 1.0
-    terms[env, 0] = t0
-    terms[env, 1] = t1
-    terms[env, 2] = t2
-    terms[env, 3] = t3
-    terms[env, 4] = t4
-    r = t0 + t1 + t2 + t3 + t4
-    reward[env] = r
-    timed_out = (not died) and length >= consts.max_episode_steps
-    ep_acc[env, 0] += t0
-    ep_acc[env, 1] += t1
-    ep_acc[env, 2] += t2
-    ep_acc[env, 3] += t3
-    ep_acc[env, 4] += t4
-    ep_acc[env, EP_REWARD] += r
-    ep_acc[env, EP_LENGTH] = float(length)
-    ep_acc[env, EP_VISIBLE_STEPS] += visible
-    if visible > 0.0:
-        ep_acc[env, EP_CENTER_ERR_SUM] += center_err
-        ep_acc[env, EP_DEPTH_ERR_SUM] += depth_err
-    ep_acc[env, EP_SUCCESS_STEPS] += success
-    episode_length[env] = length
-    done[env] = 0.0
-    time_out[env] = 0.0
-    if died or timed_out:
-        done[env] = 1.0
-        if timed_out:
-            time_out[env] = 1.0
-            ep_acc[env, EP_TIME_OUT] = 1.0
-        if not finite:
-            ep_acc[env, EP_DIVERGED] = 1.0
-        first = episodes_done[env] == 0
-        for f in range(EPISODE_FIELDS):
-            x = ep_acc[env, f]
-            ep_last[env, f] = x
-            if first:
-                ep_first[env, f] = x
-            wp.atomic_add(step_log, f, x)
-        wp.atomic_add(step_log, EPISODE_FIELDS, 1.0)
-        episodes_done[env] = episodes_done[env] + 1
 
 
 @wp.kernel
@@ -288,8 +159,9 @@ def compute_observations(
     lv = lin_vel_b[env]
     av = ang_vel_b[env]
     g = gravity_b[env]
-    full = wp.vector(lv[0], lv[1], lv[2], av[0], av[1], av[2], g[0], g[1], g[2], u, v, d, length=12, dtype=float)
-    for k in range(12):
+    full = wp.vector(lv[0], lv[1], lv[2], av[0], av[1], av[2], g[0], g[1], g[2], u, v, d, length=OBS_FULL_DIM,
+                     dtype=float)
+    for k in range(OBS_FULL_DIM):
         x = finite_or_zero(full[k])
         full[k] = x
         obs_full[env, k] = x
@@ -305,3 +177,29 @@ def compute_observations(
         obs_critic[env, n_policy + 2] = finite_or_zero(t[2])
         obs_critic[env, n_policy + 3] = finite_or_zero(c[2])
         obs_critic[env, n_policy + 4] = c[3]
+
+
+def launch_move_targets(target_anchor_w, episode_length, params, consts, bodies_per_world: int, target_body: int,
+                        state) -> None:
+    """Launcher of `move_targets` into `state`."""
+    wp.launch(move_targets, dim=target_anchor_w.shape[0],
+              inputs=[target_anchor_w, episode_length, params, consts, bodies_per_world, target_body],
+              outputs=[state.body_q, state.body_qd], device=target_anchor_w.device)
+
+
+def launch_reset_envs(done, params, consts, bodies_per_world: int, drone_body: int, target_body: int, rng_state, state,
+                      smoothed, ep_acc, episode_length, target_anchor_w, reset_mask) -> None:
+    """Launcher of `reset_envs` on `state` (the environments flagged in `done`)."""
+    wp.launch(reset_envs, dim=done.shape[0],
+              inputs=[done, params, consts, bodies_per_world, drone_body, target_body],
+              outputs=[rng_state, state.body_q, state.body_qd, smoothed, ep_acc, episode_length, target_anchor_w,
+                       reset_mask], device=done.device)
+
+
+def launch_compute_observations(body: dict, cue, params, consts, policy_columns, rng_state, obs_full, obs_policy,
+                                obs_critic) -> None:
+    """Launcher of `compute_observations`; `body` holds the body-state arrays by name."""
+    wp.launch(compute_observations, dim=obs_full.shape[0],
+              inputs=[body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], body["target_pos_b"], cue, params, consts,
+                      policy_columns],
+              outputs=[rng_state, obs_full, obs_policy, obs_critic], device=obs_full.device)

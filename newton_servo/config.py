@@ -9,9 +9,13 @@ env or kernel code.
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
+import typing
 from dataclasses import dataclass, field
 from typing import Literal
+
+from newton_servo.kernels.records import OBSERVATION
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = REPO_ROOT / "scenes" / "servo.usda"
@@ -20,9 +24,39 @@ ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only"]
 PerceptionMode = Literal["rasterised", "raytraced"]
 MotionMode = Literal["static", "lateral", "helix"]
 CurriculumKind = Literal["direct", "visual", "dynamics", "joint"]
+Perturbation = Literal["none", "action", "visual", "dropout"]
+"""Evaluation-time perturbations (SPEC 7.4): none, Gaussian action noise, Gaussian cue noise, cue dropout."""
 
-OBS_DIMS: dict[str, int] = {"full": 12, "no_depth": 11, "no_proprio": 3, "state_only": 9}
-"""Policy observation size per variant (SPEC 3)."""
+SolverKind = Literal["xpbd", "semi_implicit"]
+
+_CUE = ("u", "v", "d")
+POLICY_COLUMNS: dict[str, tuple[int, ...]] = {
+    variant: tuple(i for i, name in enumerate(OBSERVATION) if keep(name)) for variant, keep in (
+        ("full", lambda name: True),
+        ("no_depth", lambda name: name != "d"),
+        ("no_proprio", lambda name: name in _CUE),
+        ("state_only", lambda name: name not in _CUE),
+    )
+}
+"""Which of the 12 observation entries [v_b, omega_b, g_b, u, v, d] (`kernels.records.OBSERVATION`) each variant
+keeps (SPEC 3)."""
+OBS_DIMS: dict[str, int] = {variant: len(cols) for variant, cols in POLICY_COLUMNS.items()}
+"""Policy observation size per variant: 12, 11, 3, 9."""
+
+CPU_NUM_ENVS = 1024
+"""Environments of a training run on a CPU (the main job, the study, the sweeps)."""
+GPU_NUM_ENVS = 4096
+"""Environments of a training run on a GPU (SPEC 5's PPO: IsaacLab's quadcopter task)."""
+
+
+def default_num_envs(device: str) -> int:
+    """The training environment count for `device`: GPU_NUM_ENVS on CUDA, CPU_NUM_ENVS on the CPU."""
+    return GPU_NUM_ENVS if str(device).startswith("cuda") else CPU_NUM_ENVS
+
+
+def choices(hint) -> tuple[str, ...]:
+    """The values of a `Literal` type (`choices(ObsVariant)`), for argument parsers and checks."""
+    return typing.get_args(hint)
 
 
 @dataclass(frozen=True)
@@ -35,7 +69,7 @@ class SimConfig:
     """Physics substeps per policy step."""
     episode_length_s: float = 10.0
     """Episode time limit [s]; reaching it is a time-out, not a failure."""
-    solver: Literal["xpbd", "semi_implicit"] = "semi_implicit"
+    solver: SolverKind = "semi_implicit"
     """Newton solver, both run with zero angular damping: SemiImplicit (default, half the kernel launches)
     and XPBD (the differentiable rollouts use it: its backward pass matches finite differences) apply the
     same semi-implicit Euler update to a free body's wrench; their trajectories agree to 1e-4 m."""
@@ -58,7 +92,7 @@ class SceneConfig:
     """Which USD file and which prims in it are the drone, its camera and the target."""
 
     usd_path: str = str(DEFAULT_SCENE)
-    """The scene file (see `newton_servo.scene.author_scene`)."""
+    """The scene file (see `newton_servo.sim.scene.author_scene`)."""
     drone_prim: str = "/World/Drone"
     camera_prim: str = "/World/Drone/Camera"
     target_prim: str = "/World/Target"
@@ -146,10 +180,6 @@ class RewardConfig:
     success_depth_error_m: float = 0.5
 
 
-REWARD_TERMS: tuple[str, ...] = ("center", "depth", "visible", "ang_vel", "height")
-"""Names of the reward terms, in kernel order."""
-
-
 @dataclass(frozen=True)
 class ConditionsConfig:
     """Evaluation-time conditions (SPEC 7.3-7.5); the defaults are nominal."""
@@ -173,7 +203,7 @@ class ConditionsConfig:
 class EnvConfig:
     """Everything that defines one vectorised environment."""
 
-    num_envs: int = 1024
+    num_envs: int = CPU_NUM_ENVS
     device: str = "cpu"
     seed: int = 0
     obs: ObsVariant = "full"
@@ -222,12 +252,12 @@ def validate_env_config(cfg: EnvConfig) -> None:
     checks = [
         (isinstance(cfg.num_envs, int) and cfg.num_envs >= 1, f"num_envs must be a positive integer, got {cfg.num_envs}"),
         (cfg.obs in OBS_DIMS, f"obs must be one of {', '.join(OBS_DIMS)}, got '{cfg.obs}'"),
-        (cfg.perception.mode in ("rasterised", "raytraced"), f"perception.mode must be rasterised or raytraced, got '{cfg.perception.mode}'"),
+        (cfg.perception.mode in choices(PerceptionMode), f"perception.mode must be rasterised or raytraced, got '{cfg.perception.mode}'"),
         (cfg.sim.physics_dt_s > 0.0, f"sim.physics_dt_s must be positive, got {cfg.sim.physics_dt_s}"),
         (cfg.sim.decimation >= 1, f"sim.decimation must be at least 1, got {cfg.sim.decimation}"),
         (cfg.sim.max_episode_steps >= 1, f"sim.episode_length_s gives no policy step: {cfg.sim.episode_length_s}"),
-        (cfg.sim.solver in ("xpbd", "semi_implicit"), f"sim.solver must be xpbd or semi_implicit, got '{cfg.sim.solver}'"),
-        (cfg.conditions.motion in ("static", "lateral", "helix"), f"conditions.motion must be static, lateral or helix, got '{cfg.conditions.motion}'"),
+        (cfg.sim.solver in choices(SolverKind), f"sim.solver must be xpbd or semi_implicit, got '{cfg.sim.solver}'"),
+        (cfg.conditions.motion in choices(MotionMode), f"conditions.motion must be static, lateral or helix, got '{cfg.conditions.motion}'"),
         (cfg.conditions.action_noise_std >= 0.0, f"conditions.action_noise_std must be >= 0, got {cfg.conditions.action_noise_std}"),
         (cfg.conditions.cue_noise_std >= 0.0, f"conditions.cue_noise_std must be >= 0, got {cfg.conditions.cue_noise_std}"),
         (0.0 <= cfg.conditions.cue_dropout_prob <= 1.0, f"conditions.cue_dropout_prob must be in [0, 1], got {cfg.conditions.cue_dropout_prob}"),
@@ -247,16 +277,11 @@ def validate_env_config(cfg: EnvConfig) -> None:
 
 
 def _field_types(cls) -> dict:
-    import typing  # noqa: PLC0415
-
     return typing.get_type_hints(cls)
 
 
 def _coerce(value, hint, key: str):
     """Check (and convert a CLI string) `value` for a field annotated `hint`."""
-    import json  # noqa: PLC0415
-    import typing  # noqa: PLC0415
-
     origin = typing.get_origin(hint)
     if isinstance(value, str) and hint is not str and origin is not typing.Literal:
         try:

@@ -94,10 +94,25 @@ def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
+def read_json(path, *keys):
+    """The JSON file at `path`, or the value under `keys` in it; None where the file, or a key, is missing or the
+    file is not JSON."""
+    try:
+        data = json.loads(pathlib.Path(path).read_text())
+        for k in keys:
+            data = data[k]
+        return data
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+EXIT_PARTIAL = 75
+"""Exit status of a job that stopped with work left (EX_TEMPFAIL): the same command (train.py: with --resume)
+continues it."""
+
+
 def atomic_torch_save(obj, path) -> None:
     """`torch.save` through a temporary file and a rename (rsl-rl's own save writes in place)."""
-    import io  # noqa: PLC0415
-
     buf = io.BytesIO()
     torch.save(obj, buf)
     atomic_write_bytes(path, buf.getvalue())

@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_bench import entry
+from newton_servo.cli.bench import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

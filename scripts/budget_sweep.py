@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_budget_sweep import entry
+from newton_servo.cli.budget_sweep import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

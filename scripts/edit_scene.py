@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_scene import entry
+from newton_servo.cli.edit_scene import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

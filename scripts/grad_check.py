@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_gradcheck import entry
+from newton_servo.cli.grad_check import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

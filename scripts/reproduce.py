@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_reproduce import entry
+from newton_servo.cli.reproduce import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_train import entry
+from newton_servo.cli.train import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

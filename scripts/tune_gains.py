@@ -2,7 +2,7 @@
 
 import sys
 
-from newton_servo.cli_tune import entry
+from newton_servo.cli.tune_gains import entry
 
 if __name__ == "__main__":
     sys.exit(entry())

@@ -1,6 +1,7 @@
 """Reference fixtures that pin behaviour: a tiny run folder with its evaluation numbers, traces of the environment,
 and the tuners' numbers (tests/fixtures/). They were made with the code of commit 288d4aa, before the package was
-split into layers, by `python tests/reference.py`; tests/test_reference.py re-evaluates and replays them. Remake them
+split into layers, by `python tests/reference.py` (then with that code's module paths; `cem_score_fresh` was added
+from the same code); tests/test_reference.py re-evaluates and replays them. Remake them
 only for a change of behaviour that is meant, and say so in the commit.
 """
 
@@ -67,10 +68,9 @@ def make_fixtures() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     from conftest import make_env  # noqa: PLC0415
 
-    from newton_servo.agents import PolicyAgent  # noqa: PLC0415
-    from newton_servo.config import EnvConfig, apply_overrides  # noqa: PLC0415
-    from newton_servo.evaluate import EvalConfig, evaluate_agent  # noqa: PLC0415
-    from newton_servo.train import TrainConfig, train  # noqa: PLC0415
+    from newton_servo.config import apply_overrides  # noqa: PLC0415
+    from newton_servo.rl.train import train  # noqa: PLC0415
+    from newton_servo.rl.train_config import TrainConfig  # noqa: PLC0415
 
     FIXTURES.mkdir(exist_ok=True)
     for name, spec in TRACES.items():
@@ -83,31 +83,42 @@ def make_fixtures() -> None:
           RUN, quiet=True)
     for p in RUN.glob("events.out.tfevents.*"):
         p.unlink()
-    agent = PolicyAgent(RUN / "model_2.pt", "cpu")
-    res = evaluate_agent(lambda env: agent, EnvConfig(device="cpu", obs=agent.obs), EvalConfig(**RUN_EVAL),
-                         progress=False)
-    numbers = {"run_eval": res["metrics"], "cem_score": cem_score(), "gradient": gradient()}
+    numbers = {"run_eval": run_eval(), "cem_score": cem_score(), "cem_score_fresh": cem_score(crn=False),
+               "gradient": gradient()}
     (FIXTURES / "reference_numbers.json").write_text(json.dumps(numbers, indent=1, sort_keys=True) + "\n")
 
 
-def cem_score() -> list[float]:
+def run_eval() -> dict:
+    """The metrics of the fixture run's checkpoint under `RUN_EVAL`, as the study evaluates a policy."""
     from newton_servo.config import EnvConfig  # noqa: PLC0415
-    from newton_servo.controllers import ServoGains  # noqa: PLC0415
-    from newton_servo.diff_tuning import naive_gains  # noqa: PLC0415
-    from newton_servo.env import ServoEnv  # noqa: PLC0415
-    from newton_servo.tuning import gains_to_vector, score_population  # noqa: PLC0415
+    from newton_servo.control.agents import PolicyAgent  # noqa: PLC0415
+    from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent  # noqa: PLC0415
+
+    agent = PolicyAgent(RUN / "model_2.pt", "cpu")
+    res = evaluate_agent(lambda env: agent, EnvConfig(device="cpu", obs=agent.obs), EvalConfig(**RUN_EVAL),
+                         progress=False)
+    return json.loads(json.dumps(res["metrics"]))
+
+
+def cem_score(crn: bool = True) -> list[float]:
+    """With `crn`, every candidate meets the same episodes; without, the search's fresh re-scoring."""
+    from newton_servo.config import EnvConfig  # noqa: PLC0415
+    from newton_servo.control.controllers import ServoGains  # noqa: PLC0415
+    from newton_servo.control.diff_tuning import naive_gains  # noqa: PLC0415
+    from newton_servo.control.tuning import gains_to_vector, score_population  # noqa: PLC0415
+    from newton_servo.sim.env import ServoEnv  # noqa: PLC0415
 
     env = ServoEnv(EnvConfig(num_envs=2 * CEM_SCORE["episodes"]))
     gains = np.stack([gains_to_vector(ServoGains()), gains_to_vector(naive_gains())])
     return [float(x) for x in score_population(env, CEM_SCORE["kind"], gains, CEM_SCORE["episodes"],
-                                               CEM_SCORE["seed"])]
+                                               CEM_SCORE["seed"], crn=crn)]
 
 
 def gradient() -> dict:
-    from newton_servo.agents import load_gains  # noqa: PLC0415
     from newton_servo.config import EnvConfig  # noqa: PLC0415
-    from newton_servo.diff_rollout import DiffRollout, RolloutConfig  # noqa: PLC0415
-    from newton_servo.tuning import gains_to_vector  # noqa: PLC0415
+    from newton_servo.control.agents import load_gains  # noqa: PLC0415
+    from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig  # noqa: PLC0415
+    from newton_servo.control.tuning import gains_to_vector  # noqa: PLC0415
 
     r = DiffRollout(EnvConfig(), RolloutConfig(num_envs=GRADIENT["num_envs"], horizon=GRADIENT["horizon"]))
     r.reset(seed=GRADIENT["seed"])

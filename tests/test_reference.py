@@ -1,6 +1,6 @@
 """Behaviour pinned by the reference fixtures (tests/reference.py, made before the package was split into layers):
 the traces replay bit for bit, the fixture run folder evaluates to its recorded numbers, the tuners' numbers are
-unchanged, and the committed study's tables re-render from its evaluation files."""
+unchanged, and the committed study's and budget sweeps' tables re-render from their evaluation files."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import make_env
-from reference import CEM_SCORE, FIXTURES, GRADIENT, RUN, RUN_EVAL, TRACES, cem_score, gradient, record_trace
+from reference import CEM_SCORE, FIXTURES, GRADIENT, TRACES, cem_score, gradient, record_trace, run_eval
 
 NUMBERS = json.loads((FIXTURES / "reference_numbers.json").read_text())
 
@@ -28,25 +28,19 @@ def test_trace_replays_bit_for_bit(name):
 
 
 def test_fixture_run_evaluates_to_its_recorded_numbers():
-    from newton_servo.agents import PolicyAgent
-    from newton_servo.config import EnvConfig
-    from newton_servo.evaluate import EvalConfig, evaluate_agent
-
-    agent = PolicyAgent(RUN / "model_2.pt", "cpu")
-    res = evaluate_agent(lambda env: agent, EnvConfig(device="cpu", obs=agent.obs), EvalConfig(**RUN_EVAL),
-                         progress=False)
-    assert json.loads(json.dumps(res["metrics"])) == NUMBERS["run_eval"]
+    assert run_eval() == NUMBERS["run_eval"]
 
 
 def test_tuners_give_their_recorded_numbers():
     assert cem_score() == NUMBERS["cem_score"], CEM_SCORE
+    assert cem_score(crn=False) == NUMBERS["cem_score_fresh"], CEM_SCORE
     assert gradient() == NUMBERS["gradient"], GRADIENT
 
 
 @pytest.mark.parametrize("out", ["results", "results/cpu_study"])
 def test_committed_study_tables_rerender_from_its_evaluations(repo_root, out):
-    from newton_servo.study_jobs import StudyConfig
-    from newton_servo.study_report import build_tables
+    from newton_servo.study.jobs import StudyConfig
+    from newton_servo.study.report import build_tables
 
     folder = pathlib.Path(repo_root) / out
     tables = build_tables(StudyConfig(out=str(folder), seeds=5))
@@ -54,3 +48,17 @@ def test_committed_study_tables_rerender_from_its_evaluations(repo_root, out):
     for name, (md, csv_text) in tables.items():
         assert (folder / f"{name}.md").read_text() == md + "\n", name
         assert (folder / f"{name}.csv").read_bytes() == csv_text.encode(), name
+
+
+@pytest.mark.parametrize("out, budgets, seeds", [
+    ("results/budget_sweep", (5_000_000, 10_000_000, 20_000_000, 40_000_000, 80_000_000), 5),
+    ("results/budget_sweep_more_seeds", (20_000_000, 40_000_000), 15),
+])
+def test_committed_budget_sweeps_rerender_from_their_evaluations(repo_root, out, budgets, seeds):
+    from newton_servo.study.jobs import SweepConfig
+    from newton_servo.study.sweep import sweep_table
+
+    folder = pathlib.Path(repo_root) / out
+    md, csv_text, smallest, _ = sweep_table(SweepConfig(out=str(folder), budgets=budgets, seeds=seeds, num_envs=4096))
+    assert (folder / "budget_sweep.csv").read_bytes() == csv_text.encode()
+    assert md in (folder / "budget_sweep.md").read_text() and smallest == (80_000_000 if seeds == 5 else 20_000_000)

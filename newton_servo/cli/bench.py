@@ -1,0 +1,37 @@
+"""`scripts/bench.py`: environment steps per second for each mode and environment count."""
+
+from __future__ import annotations
+
+import platform
+
+from newton_servo.cli import ArgumentParser, positive_float, positive_int, run_main
+from newton_servo.config import SolverKind, choices
+from newton_servo.devices import machine_name, resolve_device
+from newton_servo.runio import atomic_write_json
+from newton_servo.tools.bench import MODES, format_rows, run_bench
+
+
+def main(argv: list[str]) -> int:
+    p = ArgumentParser(prog="bench.py", description=__doc__.split(":", 1)[1].strip())
+    p.add_argument("--device", default="auto")
+    p.add_argument("--counts", type=positive_int, nargs="+", help="environment counts (default per device)")
+    p.add_argument("--raytrace-counts", type=positive_int, nargs="+", help="environment counts of the ray-traced mode")
+    p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    p.add_argument("--seconds", type=positive_float, default=2.0, help="measuring time per point")
+    p.add_argument("--solver", choices=choices(SolverKind), default="semi_implicit")
+    p.add_argument("--json", help="write the rows here")
+    args = p.parse_args(argv)
+    device = resolve_device(args.device)
+    machine = machine_name(device)
+    print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
+    rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
+                     raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True))
+    if args.json:
+        atomic_write_json(args.json, {"machine": machine, "device": device, "seconds_per_point": args.seconds,
+                                      "solver": args.solver, "python": platform.python_version(), "rows": rows})
+    print(format_rows(rows, machine))
+    return 0
+
+
+def entry() -> int:
+    return run_main(main)

@@ -1,0 +1,87 @@
+"""`scripts/evaluate.py`: the evaluation protocol for a checkpoint or a classical controller."""
+
+from __future__ import annotations
+
+import pathlib
+
+from newton_servo.cli import (
+    ArgumentParser,
+    existing_file,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    run_main,
+)
+from newton_servo.config import ConfigError, MotionMode, ObsVariant, PerceptionMode, Perturbation, choices
+from newton_servo.control.controllers import CONTROLLERS
+from newton_servo.devices import resolve_device
+from newton_servo.runio import atomic_write_json
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="evaluate.py", description="Evaluate a policy or a classical servo controller (SPEC 4, 7).")
+    p.add_argument("--policy", required=True,
+                   help=f"a checkpoint (model_<it>.pt or a run directory), {' or '.join(CONTROLLERS)}")
+    p.add_argument("--episodes", type=positive_int, default=200, help="episodes per run (default 200)")
+    p.add_argument("--runs", type=positive_int, default=5, help="runs, each with its own seed (default 5)")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="seed of the first run (the classical gains were tuned on reset seeds below 100 and 10,000; "
+                        "the study evaluates controllers from seed 2000 and policies from 1000)")
+    p.add_argument("--motion", choices=choices(MotionMode), default="static")
+    p.add_argument("--perturb", choices=choices(Perturbation), default="none")
+    p.add_argument("--level", type=non_negative_float, default=0.2, help="noise std or dropout probability (default 0.2)")
+    p.add_argument("--focal-scale", type=positive_float, default=1.0)
+    p.add_argument("--obs", choices=choices(ObsVariant),
+                   help="observation variant (a checkpoint's own is used when omitted)")
+    p.add_argument("--scene", type=existing_file, help="USD scene (a checkpoint remembers its own)")
+    p.add_argument("--perception", choices=choices(PerceptionMode))
+    p.add_argument("--device", default="auto")
+    p.add_argument("--gains", type=existing_file, help="gains file for a classical controller")
+    p.add_argument("--json", help="write the result here")
+    p.add_argument("--rerun", help="record the first episodes of the first run as .rrd files in this directory")
+    p.add_argument("--rerun-episodes", type=positive_int, default=3)
+    p.add_argument("--rerun-live", action="store_true", help="also stream the recording to a running Rerun viewer")
+    p.add_argument("--quiet", action="store_true", help="no per-run progress lines")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    from newton_servo.evaluation.jobs import agent_setup, make_conditions  # noqa: PLC0415 (defers newton, rsl-rl)
+    from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent  # noqa: PLC0415 (defers newton)
+    from newton_servo.evaluation.recording import EpisodeRecorder  # noqa: PLC0415 (defers newton)
+    from newton_servo.evaluation.tables import format_table  # noqa: PLC0415 (defers newton, through the protocol)
+
+    device = resolve_device(args.device)
+    conditions = make_conditions(args.motion, args.perturb, args.level, args.focal_scale)
+    if args.json:
+        out = pathlib.Path(args.json)
+        if out.is_dir():
+            raise ConfigError(f"--json {args.json} is a directory")
+        if not out.parent.exists():
+            raise ConfigError(f"--json: directory {out.parent} does not exist")
+    if args.rerun and pathlib.Path(args.rerun).exists() and not pathlib.Path(args.rerun).is_dir():
+        raise ConfigError(f"--rerun {args.rerun} is a file; give a directory for the recordings")
+    setup = agent_setup(args.policy, device, args.obs, args.gains, args.scene, args.perception)
+    if setup.trained_final is not None:
+        print(f"[newton-servo] evaluating on the final task this policy was trained to: {setup.trained_final}",
+              flush=True)
+    ecfg = EvalConfig(episodes=args.episodes, runs=args.runs, seed=args.seed, conditions=conditions, task=setup.task)
+    if not args.quiet:
+        print(f"[newton-servo] {setup.label}: {ecfg.runs} runs x {ecfg.episodes} episodes, motion {args.motion}, "
+              f"perturbation {args.perturb} (level {args.level}), focal scale {args.focal_scale}, on {device}", flush=True)
+    recorder = EpisodeRecorder(args.rerun, episodes=args.rerun_episodes, live=args.rerun_live) if args.rerun else None
+    result = evaluate_agent(setup.make_agent, setup.env_cfg, ecfg, label=setup.label, progress=not args.quiet,
+                            recorder=recorder)
+    print(format_table({setup.label: result}))
+    if args.json:
+        atomic_write_json(args.json, result)
+        print(f"[newton-servo] wrote {args.json}")
+    if recorder is not None:
+        print(f"[newton-servo] recorded {len(recorder.files)} episodes: " + ", ".join(str(f) for f in recorder.files))
+    return 0
+
+
+def entry() -> int:
+    return run_main(main)

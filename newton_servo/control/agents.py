@@ -1,0 +1,123 @@
+"""What acts in an evaluation: a trained policy from a checkpoint, or a classical servo controller.
+
+An agent maps the environment's observations to a (N, 4) action and is told which environments reset.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+import torch
+from tensordict import TensorDict
+
+from newton_servo.config import OBS_DIMS, REPO_ROOT
+from newton_servo.control.controllers import CONTROLLERS, ClassicalServo, ServoGains
+from newton_servo.runio import RunError, load_checkpoint
+
+DEFAULT_GAINS = REPO_ROOT / "configs" / "classical_gains.json"
+
+
+class PolicyAgent:
+    """The deterministic (mean) action of a trained actor."""
+
+    def __init__(self, checkpoint: str | pathlib.Path, device: str):
+        data = load_checkpoint(checkpoint, map_location=device)
+        meta = data["infos"]["newton_servo"]
+        self.meta = meta
+        self.obs = meta["obs"]
+        self.num_obs = int(meta["num_obs"])
+        ppo = meta["train"]["ppo"]
+        from rsl_rl.models import MLPModel  # noqa: PLC0415 (defers rsl-rl, seconds to import)
+
+        dummy = TensorDict({"policy": torch.zeros(1, self.num_obs, device=device)}, batch_size=[1])
+        self.actor = MLPModel(
+            dummy, {"actor": ["policy"]}, "actor", 4, hidden_dims=list(ppo["actor_hidden_dims"]),
+            activation=ppo["activation"], obs_normalization=ppo["obs_normalization"],
+            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]},
+        ).to(device)
+        try:
+            self.actor.load_state_dict(data["actor_state_dict"])
+        except RuntimeError:
+            raise RunError(f"{checkpoint}: actor weights do not match its recorded architecture") from None
+        self.actor.eval()
+        self.name = pathlib.Path(checkpoint).parent.name
+
+    def check_obs(self, obs_variant: str) -> None:
+        if OBS_DIMS[obs_variant] != self.num_obs:
+            raise RunError(
+                f"the checkpoint's policy takes {self.num_obs}D observations ('{self.obs}'), "
+                f"but --obs {obs_variant} gives {OBS_DIMS[obs_variant]}D"
+            )
+
+    def reset(self, done: torch.Tensor | None = None) -> None:
+        pass
+
+    @torch.inference_mode()
+    def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+
+class ClassicalAgent:
+    """A classical servo controller acting on the full 12D observation."""
+
+    def __init__(self, controller: ClassicalServo):
+        self.controller = controller
+        self.name = controller.name
+
+    def reset(self, done: torch.Tensor | None = None) -> None:
+        self.controller.reset(done)
+
+    def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
+        return self.controller(obs_full)
+
+
+def load_gains(kind: str, path: str | pathlib.Path | None = None) -> ServoGains:
+    """The frozen tuned gains of `kind` from `path` (default configs/classical_gains.json, where a controller not
+    tuned yet gets the default gains); a file given explicitly must hold gains for `kind`."""
+    given = path is not None
+    path = pathlib.Path(path) if given else DEFAULT_GAINS
+    if not path.is_file():
+        if given:
+            raise RunError(f"gains file not found: {path}")
+        return _untuned(kind, f"{path} is missing")
+    try:
+        data = json.loads(path.read_text())
+        if kind not in data:
+            if given:
+                raise RunError(f"{path} holds no gains for {kind} (it has: {', '.join(data) or 'none'})")
+            return _untuned(kind, f"{path} holds none for it")
+        values = data[kind]["gains"]
+        if not isinstance(values, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   for v in values.values()):
+            raise TypeError("'gains' must map each gain to a number")
+        return ServoGains(**values)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RunError(f"{path}: no usable gains for {kind} ({exc})") from None
+
+
+_WARNED: set = set()
+
+
+def _untuned(kind: str, why: str) -> ServoGains:
+    """The hand-set gains, said aloud (once per process and reason): numbers made with them are not the tuned
+    controller's."""
+    if (kind, why) not in _WARNED:
+        _WARNED.add((kind, why))
+        print(f"[newton-servo] warning: no tuned gains for {kind} ({why}); using the hand-set defaults",
+              file=sys.stderr)
+    return ServoGains()
+
+
+def make_classical(kind: str, env, gains: ServoGains | None = None, gain_matrix=None) -> ClassicalAgent:
+    """A classical controller for `env` with `gains` (default: the tuned ones), or per-env `gain_matrix`."""
+    if kind not in CONTROLLERS:
+        raise ValueError(f"unknown controller '{kind}' (choose from {', '.join(CONTROLLERS)})")
+    gains = load_gains(kind) if gains is None else gains
+    ctrl = ClassicalServo(
+        gains, depth=kind == CONTROLLERS[1], num_envs=env.num_envs, thrust_to_weight=env.servo.scene.thrust_to_weight,
+        desired_depth_norm=env.cfg.reward.desired_depth_m / env.cfg.perception.depth_range_m,
+        policy_dt_s=env.cfg.sim.policy_dt_s, device=env.device, gain_matrix=gain_matrix,
+    )
+    return ClassicalAgent(ctrl)

@@ -1,0 +1,98 @@
+"""Evaluations as jobs: what acts, in which environment and on which task, for a checkpoint (on the final task it
+was trained to) or a classical controller (with its frozen gains), and the evaluation that follows a training run."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Callable
+
+from newton_servo.config import ConditionsConfig, ConfigError, EnvConfig, SceneConfig, TaskParams, from_dict, replace
+from newton_servo.control.agents import PolicyAgent, load_gains, make_classical
+from newton_servo.control.controllers import CONTROLLERS
+from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
+from newton_servo.runio import RunError, atomic_write_json, list_checkpoints
+
+
+def make_conditions(motion: str = "static", perturb: str = "none", level: float = 0.2,
+                    focal_scale: float = 1.0) -> ConditionsConfig:
+    """The conditions of an evaluation: target motion, one perturbation at `level` (a std, or a dropout
+    probability), focal-length scale."""
+    if perturb == "dropout" and level > 1.0:
+        raise ConfigError(f"--level is a dropout probability for --perturb dropout and must be <= 1, got {level}")
+    c = ConditionsConfig(motion=motion, focal_scale=focal_scale)
+    if perturb == "action":
+        c = dataclasses.replace(c, action_noise_std=level)
+    elif perturb == "visual":
+        c = dataclasses.replace(c, cue_noise_std=level)
+    elif perturb == "dropout":
+        c = dataclasses.replace(c, cue_dropout_prob=level)
+    return c
+
+
+def resolve_checkpoint(text: str) -> pathlib.Path:
+    """A checkpoint file, or the newest checkpoint of a run directory (RunError for neither)."""
+    path = pathlib.Path(text)
+    if path.is_dir():
+        found = list_checkpoints(path)
+        if not found:
+            raise RunError(f"{path} holds no checkpoint (model_<iteration>.pt)")
+        return found[0][1]
+    if not path.exists():
+        raise RunError(f"--policy: no such checkpoint or controller: {text} (use a checkpoint, "
+                       f"{' or '.join(CONTROLLERS)})")
+    return path
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentSetup:
+    """What to evaluate and where: `make_agent(env)` in environments of `env_cfg`, on `task`."""
+
+    label: str
+    env_cfg: EnvConfig
+    task: TaskParams
+    make_agent: Callable
+    trained_final: dict | None = None
+    """The final task a policy was trained to, where it is not SPEC's hard setting (it is evaluated on that)."""
+
+
+def agent_setup(policy: str, device: str, obs: str | None = None, gains: str | None = None, scene: str | None = None,
+                perception: str | None = None) -> AgentSetup:
+    """`policy` is a checkpoint (or run directory) or a controller's name; `obs`, `gains`, `scene` and `perception`
+    change the observation variant (a checkpoint must match it), the controller's gains file, the USD scene and the
+    perception path."""
+    task, final = TaskParams(), None
+    if policy in CONTROLLERS:
+        env_cfg = EnvConfig(device=device, obs=obs or "full")
+        frozen = load_gains(policy, gains)
+        make_agent, label = (lambda env: make_classical(policy, env, frozen)), policy
+    else:
+        agent = PolicyAgent(resolve_checkpoint(policy), device)
+        env_cfg = from_dict(EnvConfig, agent.meta["train"]["env"])
+        if obs:
+            agent.check_obs(obs)
+        env_cfg = replace(env_cfg, device=device, obs=agent.obs)
+        saved = agent.meta["train"].get("curriculum", {}).get("final")
+        trained = from_dict(TaskParams, saved) if saved is not None else task
+        if trained != task:  # trained to another final task than SPEC's
+            task, final = trained, saved
+        make_agent, label = (lambda env: agent), agent.name
+    if scene:
+        env_cfg = dataclasses.replace(env_cfg, scene=SceneConfig(usd_path=str(pathlib.Path(scene).resolve())))
+    if perception:
+        env_cfg = replace(env_cfg, **{"perception.mode": perception})
+    return AgentSetup(label, env_cfg, task, make_agent, final)
+
+
+def evaluate_trained_run(run_dir, env_cfg: EnvConfig, label: str, episodes: int, runs: int) -> dict:
+    """The hard static evaluation of a run's newest checkpoint, as `train.py` does after training; written to
+    `eval_hard_static.json` in the run."""
+    run_dir = pathlib.Path(run_dir)
+    checkpoint = list_checkpoints(run_dir)[0][1]
+    agent = PolicyAgent(checkpoint, env_cfg.device)
+    ecfg = EvalConfig(episodes=episodes, runs=runs)
+    print(f"[newton-servo] evaluating {checkpoint.name} on the hard static setting "
+          f"({ecfg.runs} runs x {ecfg.episodes} episodes)", flush=True)
+    result = evaluate_agent(lambda env: agent, env_cfg, ecfg, label=label)
+    atomic_write_json(run_dir / "eval_hard_static.json", result)
+    return result

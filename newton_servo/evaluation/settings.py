@@ -1,0 +1,55 @@
+"""Whether two evaluations met the same environment: the settings every method of a study must share.
+
+An evaluation's saved `config.env` holds fields it sets itself (device and batch size, the agent's observations,
+the task and the condition) and the scene file's location, which differs between checkouts of the same files;
+the rest (physics solver and timing, perception, reward, termination, reset ranges, scene prim names) must match.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+
+from newton_servo.config import EnvConfig, to_dict
+from newton_servo.runio import read_json
+
+PER_EVALUATION = ("device", "num_envs", "obs", "task", "conditions")
+"""Environment fields an evaluation sets itself."""
+
+
+def shared_settings(env: dict) -> dict:
+    """The settings of a saved environment config that every evaluation of a study shares."""
+    out = {k: v for k, v in env.items() if k not in PER_EVALUATION}
+    if isinstance(out.get("scene"), dict):  # the study always uses the default scene; its path is per checkout
+        out["scene"] = {k: v for k, v in out["scene"].items() if k != "usd_path"}
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def current_settings(device: str) -> dict:
+    """The shared settings this code evaluates with (EnvConfig's defaults), as they are saved (lists, not tuples).
+    Built once per device (a study compares every evaluation with it); do not modify the returned dict."""
+    return shared_settings(json.loads(json.dumps(to_dict(EnvConfig(device=device)))))
+
+
+def saved_settings(path) -> dict | None:
+    """The shared settings of the evaluation saved at `path`; None where it records no environment."""
+    env = read_json(path, "config", "env")
+    return shared_settings(env) if isinstance(env, dict) else None
+
+
+def differences(have: dict | None, want: dict) -> str:
+    """What differs, as 'sim.solver xpbd -> semi_implicit' (at most three, then a count)."""
+    if have is None:
+        return "no environment recorded"
+    have, want = _flat(have), _flat(want)
+    diff = [f"{k} {have.get(k, '(none)')} -> {want.get(k, '(none)')}" for k in sorted(set(have) | set(want))
+            if have.get(k) != want.get(k)]
+    return ", ".join(diff[:3]) + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out

@@ -1,0 +1,212 @@
+"""rsl-rl's PPO with its whole update (every epoch and mini-batch) replayed as one CUDA graph.
+
+rsl-rl's update is launch-bound for the small networks of this task: each mini-batch step is a few
+hundred tiny kernels plus host synchronisations (the adaptive learning rate compares the KL on the host,
+every loss is read back with `.item()`), about 10 ms on an H100 whatever the batch. `GraphedPPO` keeps
+rsl-rl's mathematics and its storage, and changes only how the update runs on CUDA:
+
+- the learning rate is a device tensor that the adaptive-KL rule updates on the device (same rule:
+  divide by 1.5 above 2 x desired KL, multiply by 1.5 below half of it, within [1e-5, 1e-2]), read by a
+  capturable Adam;
+- the losses are summed on the device and read back once per update;
+- the mini-batch permutation is drawn outside the graph into a fixed buffer (one per update, the same
+  for every epoch, as rsl-rl's generator);
+- the first update runs eagerly on a side stream (CUDA graph warm-up), the second is captured, and every
+  later one is a single `graph.replay()`.
+
+On a CPU, under torchrun, or with anything the graph does not cover (recurrent models, RND, symmetry,
+mixed precision, per-mini-batch advantage normalisation, an optimiser other than Adam) it is rsl-rl's
+`PPO.update` unchanged. `tests/rl/test_ppo_graph.py` checks that the update body gives rsl-rl's result.
+"""
+
+from __future__ import annotations
+
+from itertools import chain
+
+import torch
+from rsl_rl.algorithms import PPO
+from torch import nn
+
+
+class GraphedPPO(PPO):
+    """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else."""
+
+    def __init__(self, *args, graph_update: bool = True, optimizer: str = "adam", **kwargs):
+        super().__init__(*args, optimizer=optimizer, **kwargs)
+        self.graph_update = bool(graph_update) and self.graph_supported(optimizer) and str(self.device).startswith("cuda")
+        self._graph: torch.cuda.CUDAGraph | None = None
+        self._warmed_up = False
+        self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
+        if self.graph_update:
+            self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
+                                              capturable=True, foreach=True)
+
+    def graph_supported(self, optimizer: str) -> bool:
+        """Whether this configuration is one the captured update covers."""
+        return (optimizer == "adam" and not self.is_multi_gpu and self.rnd is None and self.symmetry is None
+                and not self.actor.is_recurrent and not self.critic.is_recurrent
+                and not self.normalize_advantage_per_mini_batch and not self.use_mixed_precision)
+
+    # -- the update -----------------------------------------------------------------------------------
+
+    def update(self) -> dict[str, float]:
+        if not self.graph_update:
+            return super().update()
+        self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))
+        if self._graph is not None:
+            self._graph.replay()
+        elif not self._warmed_up:  # warm-up: eager, on a side stream, a real update
+            side = torch.cuda.Stream(device=self.device)
+            side.wait_stream(torch.cuda.current_stream(self.device))
+            with torch.cuda.stream(side):
+                self.update_body()
+            torch.cuda.current_stream(self.device).wait_stream(side)
+        else:
+            torch.cuda.synchronize(self.device)
+            graph = torch.cuda.CUDAGraph()
+            try:
+                with torch.cuda.graph(graph):
+                    self.update_body()
+            except RuntimeError as exc:
+                raise RuntimeError(f"capturing the PPO update as a CUDA graph failed ({exc}); train without it: "
+                                   "--set ppo.cuda_graph_update=false") from exc
+            graph.replay()  # capturing records without running
+            self._graph = graph
+        self._warmed_up = True
+        return self.finish_update()
+
+    def _batch_size(self) -> int:
+        st = self.storage
+        return st.num_envs * st.num_transitions_per_env // self.num_mini_batches * self.num_mini_batches
+
+    def stage_inputs(self, perm: torch.Tensor) -> None:
+        """Copy what changes between updates into the fixed buffers the graph reads: the permutation and the
+        advantages (rsl-rl's `compute_returns` assigns a new advantage tensor every iteration)."""
+        self._prepare_static()
+        self._perm.copy_(perm)
+        self._adv.copy_(self.storage.advantages)
+
+    def _prepare_static(self) -> None:
+        """The flattened views of the storage and the fixed buffers the graph reads (once)."""
+        if getattr(self, "_perm", None) is not None:
+            return
+        st = self.storage
+        batch = st.num_envs * st.num_transitions_per_env
+        self._mb = batch // self.num_mini_batches
+        self._perm = torch.zeros(self.num_mini_batches * self._mb, dtype=torch.long, device=self.device)
+        self._sums = torch.zeros(3, device=self.device)
+        self._adv = torch.zeros_like(st.returns)
+
+    def update_body(self) -> None:
+        """Every epoch and mini-batch of rsl-rl's PPO update, with no host synchronisation.
+
+        Reads the permutation and the advantages from `self._perm` and `self._adv` (`stage_inputs`), leaves the summed (value, surrogate, entropy) losses in
+        `self._sums`; the learning rate lives in `self._lr` (the optimiser's lr on CUDA).
+        """
+        self._prepare_static()
+        st = self.storage
+        observations = st.observations.flatten(0, 1)
+        actions = st.actions.flatten(0, 1)
+        values_old = st.values.flatten(0, 1)
+        returns = st.returns.flatten(0, 1)
+        old_log_prob = st.actions_log_prob.flatten(0, 1)
+        advantages = self._adv.flatten(0, 1)
+        old_params = tuple(p.flatten(0, 1) for p in st.distribution_params)
+        self._sums.zero_()
+        mb = self._mb
+        for _ in range(self.num_learning_epochs):
+            for i in range(self.num_mini_batches):
+                idx = self._perm[i * mb:(i + 1) * mb]
+                obs = observations[idx]
+                # the actor's forward pass without its sample (torch.normal checks std on the host: no capture)
+                self.actor.distribution.update(self.actor.mlp(self.actor.get_latent(obs)))
+                log_prob = self.actor.get_output_log_prob(actions[idx])
+                values = self.critic(obs)
+                dist_params = self.actor.output_distribution_params
+                entropy = self.actor.output_entropy
+                if self.desired_kl is not None and self.schedule == "adaptive":
+                    with torch.no_grad():
+                        kl_mean = self.actor.get_kl_divergence(tuple(p[idx] for p in old_params), dist_params).mean()
+                        lr = self._lr
+                        down = torch.clamp(lr / 1.5, min=1e-5)
+                        up = torch.clamp(lr * 1.5, max=1e-2)
+                        new_lr = torch.where(kl_mean > self.desired_kl * 2.0, down,
+                                             torch.where((kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0), up, lr))
+                        lr.copy_(new_lr)
+                        self._set_lr()
+                adv = torch.squeeze(advantages[idx])
+                ratio = torch.exp(log_prob - torch.squeeze(old_log_prob[idx]))
+                surrogate = -adv * ratio
+                surrogate_clipped = -adv * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+                surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+                ret = returns[idx]
+                if self.use_clipped_value_loss:
+                    v_old = values_old[idx]
+                    value_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
+                    value_loss = torch.max((values - ret).pow(2), (value_clipped - ret).pow(2)).mean()
+                else:
+                    value_loss = (ret - values).pow(2).mean()
+                entropy_mean = entropy.mean()
+                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+                self.optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    self._sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy_mean.detach()])
+
+    def set_learning_rate(self, value: float) -> None:
+        """The learning rate the next update starts from (the device tensor the captured update reads)."""
+        self._lr.fill_(float(value))
+        self.learning_rate = float(value)
+        self._set_lr()
+
+    @property
+    def graph_captured(self) -> bool:
+        """Whether the update is replayed as a captured CUDA graph (from the second update on, on one GPU)."""
+        return self._graph is not None
+
+    def _set_lr(self) -> None:
+        """Point the optimiser at the learning rate: the device tensor itself on CUDA, its value elsewhere."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = self._lr if self.graph_update else float(self._lr)
+
+    def finish_update(self) -> dict[str, float]:
+        """After `update_body`: the mean losses (one read back), the learning rate, normalisers, cleared storage."""
+        value, surrogate, entropy = (self._sums / (self.num_learning_epochs * self.num_mini_batches)).tolist()
+        self.learning_rate = float(self._lr)
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)
+        self.critic.update_normalization(obs)
+        self.storage.clear()
+        return {"value": value, "surrogate": surrogate, "entropy": entropy}
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+
+    def save(self) -> dict:
+        """rsl-rl's checkpoint, written device-neutral: a plain learning rate, non-capturable settings and CPU
+        step counts, so that a run trained on a GPU resumes on a CPU and the other way round."""
+        saved = super().save()
+        opt = saved["optimizer_state_dict"]
+        opt["param_groups"] = [{**g, "lr": float(g["lr"]), "capturable": False, "foreach": None} for g in opt["param_groups"]]
+        opt["state"] = {k: {n: (v.detach().to("cpu", torch.float32) if n == "step" else v) for n, v in s.items()}
+                        for k, s in opt["state"].items()}
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """rsl-rl's load; on CUDA the optimiser is made capturable again and the graph is rebuilt on the next
+        update (its state tensors are new)."""
+        result = super().load(loaded_dict, load_cfg, strict)
+        if self.graph_update:
+            self._lr.fill_(float(self.learning_rate))
+            for group in self.optimizer.param_groups:
+                group["capturable"], group["foreach"] = True, True
+                for p in group["params"]:
+                    state = self.optimizer.state.get(p, {})
+                    if "step" in state:
+                        state["step"] = state["step"].to(p.device, torch.float32)
+            self._set_lr()
+            self._graph = None
+            self._warmed_up = False
+        return result

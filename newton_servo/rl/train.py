@@ -1,0 +1,191 @@
+"""Training job: PPO (rsl-rl) on the servo environment under a curriculum, into a run directory.
+
+A run directory holds `config.json` (the resolved config, the git revision, the command), rsl-rl's
+TensorBoard events plus every reward term, metric and curriculum value, `curves.csv` (one row per
+iteration), the checkpoints `model_<iteration>.pt` (atomic), and at the end the policy exported as
+`policy.onnx` and `policy.pt` (TorchScript).
+
+`train` is the training itself; `train_job` wraps it as a job: progress lines, SIGTERM stopping it cleanly, the
+outcome as a `TrainResult`. The main job's CLI and the study's runs both call `train_job`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import io
+import pathlib
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import torch
+
+from newton_servo.config import to_dict
+from newton_servo.devices import dist_info
+from newton_servo.rl.export import export_policy
+from newton_servo.rl.runner import ServoRunner
+from newton_servo.rl.train_config import TrainConfig, load_run_config
+from newton_servo.runio import RunError, atomic_write_json, git_revision, latest_good_checkpoint, read_curves, run_lock
+from newton_servo.sim.env import ServoEnv
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
+
+
+def rank_seed(seed: int, rank: int) -> int:
+    """Each torchrun rank draws its own episodes: seed + 1000 rank."""
+    return seed + 1000 * rank
+
+
+def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1, quiet: bool = False,
+          on_runner=None, hooks=()) -> ServoRunner:
+    """Train into `run_dir` (a new one, or an existing one with `resume`) and export the final policy (only once
+    trained to the end: a run stopped early by `stop_requested` has its last checkpoint, for `resume`).
+
+    `on_runner(runner)` is called once the runner exists (to hook signals); each of `hooks` is called as
+    `hook(runner, iteration)` after every iteration (a recorder, say). Returns the runner: its `history` holds one
+    row per iteration and `train_wall_s` the training time.
+    """
+    _, rank, _ = dist_info()
+    with run_lock(run_dir) if rank == 0 else contextlib.nullcontext():  # one process trains a run at a time
+        return _train(cfg, pathlib.Path(run_dir), resume, print_every, quiet, on_runner, hooks)
+
+
+def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: int, quiet: bool, on_runner,
+           hooks) -> ServoRunner:
+    world, rank, _ = dist_info()
+    if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
+        saved = load_run_config(run_dir)
+        cfg = dataclasses.replace(saved, env=dataclasses.replace(saved.env, device=cfg.env.device))
+    elif rank == 0 and ((run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt"))):
+        raise RunError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir")
+    runner = _make_runner(cfg, run_dir, print_every, quiet)
+    if on_runner is not None:
+        on_runner(runner)
+    runner.iteration_hooks.extend(hooks)
+    if resume:
+        _restore(runner, run_dir, cfg.env.device)
+    elif rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(), "world_size": world,
+                                                    "command": sys.argv, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
+    t0 = time.time()
+    if runner.current_learning_iteration < cfg.total_iterations:
+        runner.learn()
+    runner.train_wall_s = time.time() - t0
+    if rank == 0 and run_finished(runner):  # a run stopped early keeps its checkpoint, to be resumed, and no policy
+        export_policy(runner, run_dir)
+    return runner
+
+
+def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quiet: bool) -> ServoRunner:
+    """The environment (with this rank's seed) and the runner over it."""
+    world, rank, _ = dist_info()
+    seed = rank_seed(cfg.seed, rank)
+    seed_everything(seed)
+    env = ServoEnv(dataclasses.replace(cfg.env, seed=seed))
+    meta = {"train": to_dict(cfg), "obs": cfg.env.obs, "num_obs": env.num_obs, "num_critic_obs": env.num_critic_obs,
+            "world_size": world, "rank_seeds": [rank_seed(cfg.seed, r) for r in range(world)]}
+    rsl_cfg = cfg.ppo.to_rsl_rl(cfg.save_interval)
+    rsl_cfg["run_name"] = run_dir.name
+    stdout = sys.stdout
+    if quiet:
+        sys.stdout = io.StringIO()  # rsl-rl prints its models on construction
+    try:
+        return ServoRunner(env, rsl_cfg, str(run_dir), cfg.env.device, cfg.curriculum, cfg.total_iterations, meta,
+                           print_every=print_every)
+    finally:
+        sys.stdout = stdout
+
+
+def _restore(runner: ServoRunner, run_dir: pathlib.Path, device: str) -> None:
+    """Load the newest checkpoint that loads, its iteration and its rows of the curves (from iteration 0 if none)."""
+    found = latest_good_checkpoint(run_dir, map_location=device)
+    if found is None:
+        print(f"[newton-servo] no loadable checkpoint in {run_dir}; starting it from iteration 0")
+        return
+    path, data = found
+    runner.alg.load(data, None, strict=True)
+    runner.current_learning_iteration = int(data["iter"])
+    runner.history = [r for r in read_curves(run_dir) if r["iteration"] <= runner.current_learning_iteration]
+    print(f"[newton-servo] resuming {run_dir.name} from {path.name} (iteration {data['iter']}, "
+          f"curriculum p = {runner.progress(runner.current_learning_iteration):.2f})")
+
+
+def run_finished(runner) -> bool:
+    """Whether the runner trained to its total (not stopped early by a signal)."""
+    return runner.current_learning_iteration >= runner.total_iterations
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    """How a training job ended."""
+
+    run_dir: pathlib.Path
+    finished: bool
+    """Trained to its total, policy exported; otherwise stopped by a signal, with a checkpoint to resume from."""
+    iteration: int
+    total_iterations: int
+    train_wall_s: float
+    rank: int
+    """This process's torchrun rank (0 alone writes the run)."""
+    runner: ServoRunner = dataclasses.field(repr=False, compare=False)
+
+
+def train_job(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 10, hooks=()) -> TrainResult:
+    """`train` as a job: a line saying what it trains, SIGTERM finishing the iteration, saving and stopping (a second
+    one kills), under torchrun each rank's parameter fingerprint, and a line saying how it ended."""
+    run_dir = pathlib.Path(run_dir)
+    print(f"[newton-servo] {cfg.curriculum.kind} curriculum, obs {cfg.env.obs}, {cfg.env.num_envs} envs on "
+          f"{cfg.env.device}, {cfg.total_iterations} iterations ({cfg.total_iterations * cfg.steps_per_iteration:,} "
+          f"env-steps) -> {run_dir}", flush=True)
+    with _stop_on_sigterm() as on_runner:
+        runner = train(cfg, run_dir, resume=resume, print_every=print_every, quiet=True, on_runner=on_runner,
+                       hooks=hooks)
+    if runner.is_distributed:
+        flat = torch.cat([p.detach().flatten().cpu() for p in runner.alg.get_policy().parameters()])
+        print(f"[newton-servo] rank {runner.gpu_global_rank}/{runner.gpu_world_size}: env seed "
+              f"{runner.env.cfg.seed}, actor parameters sha256 {hashlib.sha256(flat.numpy().tobytes()).hexdigest()[:16]}",
+              flush=True)
+    result = TrainResult(run_dir, run_finished(runner), runner.current_learning_iteration, runner.total_iterations,
+                         runner.train_wall_s, runner.gpu_global_rank, runner)
+    if result.rank == 0 and not result.finished:
+        print(f"[newton-servo] stopped at iteration {result.iteration} of {result.total_iterations} after "
+              f"{result.train_wall_s:.1f} s; no policy exported; continue with --resume --run-dir {run_dir}", flush=True)
+    elif result.rank == 0:
+        print(f"[newton-servo] trained in {result.train_wall_s:.1f} s; policy exported to {run_dir}/policy.onnx",
+              flush=True)
+    return result
+
+
+@contextlib.contextmanager
+def _stop_on_sigterm():
+    """While training (in the main thread), SIGTERM asks the runner to stop after its iteration and restores the
+    default handler, so a second one kills; yields the `on_runner` hook that connects the runner. The caller's
+    handler comes back afterwards (the study, running one run in its own process, has its own)."""
+    stop = {"runner": None, "asked": False}
+
+    def on_signal(signum, frame):  # finish the iteration, save, stop (a second signal kills)
+        signal.signal(signum, signal.SIG_DFL)
+        stop["asked"] = True
+        if stop["runner"] is not None:
+            stop["runner"].stop_requested = True
+
+    def on_runner(runner):  # a signal that came while the runner was being built stops it at once
+        stop["runner"] = runner
+        runner.stop_requested = stop["asked"]
+
+    if threading.current_thread() is not threading.main_thread():
+        yield on_runner
+        return
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    try:
+        yield on_runner
+    finally:
+        signal.signal(signal.SIGTERM, previous)

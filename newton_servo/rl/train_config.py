@@ -1,0 +1,159 @@
+"""What a training run is: PPO's settings, the run's budget and seed, and the config a run directory holds.
+
+`make_train_config` is the one place a run's config is put together from its few choices (curriculum, observation,
+perception, seed, size, budget, device) plus any field overrides; the main job's CLI and the study both use it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+from dataclasses import dataclass, field, replace
+
+from newton_servo.config import REPO_ROOT, ConfigError, EnvConfig, apply_overrides, from_dict, validate_env_config
+from newton_servo.devices import resolve_device
+from newton_servo.rl.curriculum import CurriculumConfig
+from newton_servo.runio import RunError, list_checkpoints
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings, as IsaacLab's quadcopter task (SPEC 5); the same for every curriculum."""
+
+    num_steps_per_env: int = 24
+    actor_hidden_dims: tuple[int, ...] = (64, 64)
+    critic_hidden_dims: tuple[int, ...] = (64, 64)
+    activation: str = "elu"
+    init_noise_std: float = 1.0
+    learning_rate: float = 5e-4
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip_param: float = 0.2
+    entropy_coef: float = 0.0
+    value_loss_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    obs_normalization: bool = False
+    cuda_graph_update: bool = True
+    """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
+
+    def to_rsl_rl(self, save_interval: int) -> dict:
+        """rsl-rl 5.5's train config, built from a copy (rsl-rl edits the dict it gets)."""
+        model = lambda dims: {  # noqa: E731
+            "class_name": "MLPModel", "hidden_dims": list(dims), "activation": self.activation,
+            "obs_normalization": self.obs_normalization,
+        }
+        actor = model(self.actor_hidden_dims)
+        actor["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": self.init_noise_std}
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "save_interval": save_interval,
+            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "actor": actor,
+            "critic": model(self.critic_hidden_dims),
+            "algorithm": {
+                "class_name": "newton_servo.rl.ppo_graph:GraphedPPO", "graph_update": self.cuda_graph_update,
+                "learning_rate": self.learning_rate, "schedule": self.schedule,
+                "desired_kl": self.desired_kl, "num_learning_epochs": self.num_learning_epochs,
+                "num_mini_batches": self.num_mini_batches, "gamma": self.gamma, "lam": self.lam,
+                "clip_param": self.clip_param, "entropy_coef": self.entropy_coef,
+                "value_loss_coef": self.value_loss_coef, "max_grad_norm": self.max_grad_norm,
+                "use_clipped_value_loss": True,
+            },
+            "check_for_nan": True,
+        }
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    budget_env_steps: int = 20_000_000
+    """Training budget in environment steps; the same for every curriculum (matched budgets)."""
+    iterations: int = 0
+    """If positive, the number of PPO iterations, overriding the budget."""
+    save_interval: int = 50
+    """Iterations between checkpoints."""
+    seed: int = 0
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.env.num_envs * self.ppo.num_steps_per_env
+
+    @property
+    def total_iterations(self) -> int:
+        if self.iterations > 0:
+            return self.iterations
+        return max(1, math.ceil(self.budget_env_steps / self.steps_per_iteration))
+
+
+def make_train_config(device: str, num_envs: int, budget_env_steps: int, curriculum: str = "visual", obs: str = "full",
+                      perception: str = "rasterised", seed: int = 0, scene: str | None = None,
+                      iterations: int | None = None, save_interval: int | None = None,
+                      overrides: dict | None = None) -> TrainConfig:
+    """The TrainConfig of a run: these choices, then `overrides` (dotted config fields, checked), validated."""
+    changes = {"env.device": device, "env.num_envs": num_envs, "env.obs": obs, "env.perception.mode": perception,
+               "curriculum.kind": curriculum, "seed": seed, "budget_env_steps": budget_env_steps}
+    if scene:
+        changes["env.scene.usd_path"] = str(pathlib.Path(scene).resolve())
+    if iterations:
+        changes["iterations"] = iterations
+    if save_interval:
+        changes["save_interval"] = save_interval
+    changes.update(overrides or {})
+    cfg = apply_overrides(TrainConfig(), changes)
+    validate_env_config(cfg.env)
+    return cfg
+
+
+def resume_config(run_dir, device: str | None = None) -> TrainConfig:
+    """The saved config of the run in `run_dir`, on `device` (default: the run's own; the device does not change the
+    experiment)."""
+    cfg = load_run_config(run_dir)
+    try:
+        resolved = resolve_device(device or cfg.env.device)
+    except ConfigError as exc:
+        if device:
+            raise
+        raise ConfigError(f"{exc}; the run was trained on {cfg.env.device}: pass --device cpu to go on here") from None
+    return replace(cfg, env=replace(cfg.env, device=resolved))
+
+
+def default_run_dir(cfg: TrainConfig) -> pathlib.Path:
+    """`logs/servo__{curriculum}-{obs}__{seed}__{time}` (cleanrl's run-name shape)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return REPO_ROOT / "logs" / f"servo__{cfg.curriculum.kind}-{cfg.env.obs}__{cfg.seed}__{stamp}"
+
+
+def load_run_config(run_dir) -> TrainConfig:
+    """The TrainConfig a run directory was made with (RunError if it holds none or an unreadable one)."""
+    path = pathlib.Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise RunError(f"{run_dir} holds no run to resume (no config.json)")
+    try:
+        data = json.loads(path.read_text())
+        return from_dict(TrainConfig, data["train"])
+    except (ValueError, KeyError) as exc:
+        raise RunError(f"{path} is not a readable run config ({exc})") from None
+
+
+def run_done(run_dir) -> bool:
+    """Trained to its total: the exported policy and a checkpoint of the last iteration (a run stopped early
+    keeps checkpoints to resume from, but exports no policy)."""
+    run_dir = pathlib.Path(run_dir)
+    if not ((run_dir / "policy.onnx").is_file() and (run_dir / "curves.csv").is_file()):
+        return False
+    try:
+        total = load_run_config(run_dir).total_iterations
+    except RunError:
+        return False
+    ckpts = list_checkpoints(run_dir)
+    return bool(ckpts) and ckpts[0][0] >= total

@@ -1,0 +1,236 @@
+"""What the study and the budget sweep are: their settings, the study's methods, training runs and evaluations, and
+where each one's output goes.
+
+Jobs, each with one output whose presence marks it done (so a rerun skips it, and a kill loses at
+most the job in progress; a killed training run resumes from its last checkpoint):
+
+    train   runs/<curriculum>-<obs>-s<seed>/            Direct/Visual/Dynamics/Joint (full obs) and
+                                                       Direct with no_depth/no_proprio/state_only
+    eval    evals/<agent>__<condition>.json            every policy on the hard static setting; Direct
+                                                       and Visual policies and both classical
+                                                       controllers also under motion, noise, focal scale
+
+A learned method's runs are its training seeds (one evaluation run of `episodes` episodes each); a
+classical controller's runs are evaluation seeds (SPEC 4).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import threading
+import time
+
+from newton_servo.config import CPU_NUM_ENVS, REPO_ROOT, ConditionsConfig, CurriculumKind, ObsVariant, choices
+from newton_servo.control.controllers import CONTROLLERS
+from newton_servo.rl.train_config import PPOConfig
+from newton_servo.runio import RunError
+
+CURRICULA = choices(CurriculumKind)
+ABLATIONS = choices(ObsVariant)
+OBS_TITLES = {"full": "Full", "no_depth": "No Depth", "no_proprio": "No Proprioception", "state_only": "State Only"}
+CONDITIONS: dict[str, ConditionsConfig] = {
+    "static": ConditionsConfig(),
+    "lateral": ConditionsConfig(motion="lateral"),
+    "helix": ConditionsConfig(motion="helix"),
+    "action": ConditionsConfig(action_noise_std=0.2),
+    "visual": ConditionsConfig(cue_noise_std=0.2),
+    "dropout": ConditionsConfig(cue_dropout_prob=0.2),
+    "focal0.8": ConditionsConfig(focal_scale=0.8),
+    "focal1.2": ConditionsConfig(focal_scale=1.2),
+}
+FOCAL_CONDITIONS = ("focal0.8", "focal1.2")
+POLICY_EVAL_SEED = 1000
+CLASSICAL_EVAL_SEED = 2000
+"""Evaluation seeds, apart from training's (0-4) and from the classical gains' tuning episodes (reset seeds below
+100,003): an evaluation from seed s resets its run r with seed 100,003 (s + r)."""
+BESIDE_TRAINING = "classical controllers, during training"
+"""The label of the evaluation part that runs while the training subprocesses do."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    out: str = str(REPO_ROOT / "results")
+    seeds: int = 5
+    budget_env_steps: int = 4_000_000
+    num_envs: int = CPU_NUM_ENVS
+    device: str = "cpu"
+    episodes: int = 200
+    jobs: int = 1
+    """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
+    gpus: int = 1
+    """GPUs of this host to spread the training runs over (run i on cuda:i mod gpus)."""
+    stop_after_s: float | None = None
+    """Start no training run or evaluation after this many seconds [s] (those running finish), so a study
+    can be done in parts that each fit a time slot; None: run to the end."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """Direct PPO's budget sweep (SPEC 5): each budget a study-layout folder of its own (`budget_study`)."""
+
+    out: str = str(REPO_ROOT / "results" / "budget_sweep")
+    budgets: tuple[int, ...] = (1_000_000, 2_000_000, 4_000_000, 8_000_000)
+    """Training budgets [env-steps], each trained for every seed."""
+    seeds: int = 5
+    num_envs: int = CPU_NUM_ENVS
+    device: str = "cpu"
+    episodes: int = 200
+    """Episodes of each policy's evaluation on the hard static setting (the study's protocol)."""
+    jobs: int = 1
+    """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
+    stop_after_s: float | None = None
+    """Start no training run or evaluation after this many seconds [s]; None: run to the end."""
+
+    def __post_init__(self):
+        if not self.budgets or len(set(self.budgets)) != len(self.budgets):
+            raise RunError(f"the sweep needs distinct budgets, got {list(self.budgets)}")
+        smallest = self.num_envs * PPOConfig().num_steps_per_env
+        if min(self.budgets) < smallest:
+            raise RunError(f"budget {min(self.budgets):,} env-steps is less than one PPO iteration at "
+                           f"{self.num_envs:,} environments ({smallest:,} env-steps)")
+        if self.seeds < 2:
+            raise RunError("the sweep compares budgets over seeds: it needs at least 2 seeds")
+
+
+BUDGET_DIR = "budget_"
+"""A budget's folder in a sweep is `budget_<env-steps>`, in the study's layout."""
+
+
+def budget_study(cfg: SweepConfig, budget: int) -> StudyConfig:
+    """The study-layout folder of one budget: its runs and evaluations."""
+    return StudyConfig(out=str(pathlib.Path(cfg.out) / f"{BUDGET_DIR}{budget}"), seeds=cfg.seeds,
+                       budget_env_steps=budget, num_envs=cfg.num_envs, device=cfg.device, episodes=cfg.episodes,
+                       jobs=cfg.jobs)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunId:
+    """One training run: a curriculum, an observation variant and a seed."""
+
+    curriculum: str
+    obs: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        """Its folder's name: `<curriculum>-<obs>-s<seed>`."""
+        return f"{self.curriculum}-{self.obs}-s{self.seed}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A method the study compares: a learned configuration (curriculum, observation) or a classical controller."""
+
+    curriculum: str | None = None
+    obs: str = "full"
+    controller: str | None = None
+
+    @property
+    def classical(self) -> bool:
+        return self.controller is not None
+
+    def run(self, seed: int) -> RunId:
+        """The training run of a learned method with `seed`."""
+        return RunId(self.curriculum, self.obs, seed)
+
+    @property
+    def title(self) -> str:
+        """'Direct PPO', 'Direct PPO (No Depth)', 'Classical 2D'."""
+        if self.classical:
+            return f"Classical {self.controller[-2:].upper()}"
+        return f"{self.curriculum.title()} PPO" + (f" ({OBS_TITLES[self.obs]})" if self.obs != "full" else "")
+
+
+DIRECT, VISUAL = Method("direct"), Method("visual")
+CLASSICAL_2D, CLASSICAL_3D = (Method(controller=c) for c in CONTROLLERS)
+CLASSICAL = (CLASSICAL_2D, CLASSICAL_3D)
+LEARNED_METHODS = tuple(Method(c) for c in CURRICULA)
+"""The four curricula, each with the full observation."""
+ABLATION_METHODS = tuple(Method("direct", o) for o in ABLATIONS)
+"""Direct PPO with each observation variant (the first is `DIRECT`)."""
+SHIFT_METHODS = (DIRECT, VISUAL)
+"""Learned methods evaluated beyond the static setting (SPEC 7.3-7.5)."""
+FOCAL_METHODS = (Method("direct", "no_depth"),)
+"""The intrinsics study also evaluates Direct PPO with No Depth, as the paper's table does."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalJob:
+    """One evaluation: a method (a learned one's training seed, or a controller) under a condition."""
+
+    method: Method
+    condition: str
+    seed: int | None = None
+    """The training seed of a learned method's run (None for a controller, whose runs are evaluation seeds)."""
+
+    @property
+    def agent(self) -> str:
+        """What is evaluated, as the evaluation's file names it: the run's name or the controller's."""
+        return self.method.controller if self.method.classical else self.method.run(self.seed).name
+
+
+def training_jobs(cfg: StudyConfig) -> list[RunId]:
+    methods = list(LEARNED_METHODS) + list(ABLATION_METHODS[1:])
+    return [m.run(s) for m in methods for s in range(cfg.seeds)]
+
+
+def eval_jobs(cfg: StudyConfig) -> list[EvalJob]:
+    """Every evaluation of the study, in the order it runs them."""
+    seeds = range(cfg.seeds)
+    jobs = [EvalJob(m, "static", s) for m in LEARNED_METHODS + ABLATION_METHODS[1:] for s in seeds]
+    for cond in CONDITIONS:
+        if cond != "static":
+            jobs += [EvalJob(m, cond, s) for m in SHIFT_METHODS for s in seeds]
+        if cond in FOCAL_CONDITIONS:
+            jobs += [EvalJob(m, cond, s) for m in FOCAL_METHODS for s in seeds]
+        jobs += [EvalJob(m, cond) for m in CLASSICAL]
+    return jobs
+
+
+def static_evals(cfg: StudyConfig, method: Method = DIRECT) -> list[EvalJob]:
+    """The hard static evaluation of each seed of a learned method (a budget sweep's evaluations)."""
+    return [EvalJob(method, "static", s) for s in range(cfg.seeds)]
+
+
+def run_dir(cfg: StudyConfig, run: RunId) -> pathlib.Path:
+    return pathlib.Path(cfg.out) / "runs" / run.name
+
+
+def eval_path(cfg: StudyConfig, job: EvalJob) -> pathlib.Path:
+    return pathlib.Path(cfg.out) / "evals" / f"{job.agent}__{job.condition}.json"
+
+
+def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
+    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over one
+    run from POLICY_EVAL_SEED (its runs are its training seeds)."""
+    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (1, POLICY_EVAL_SEED)
+
+
+def saved_seeds(cfg: StudyConfig, method: Method = DIRECT) -> int:
+    """How many seeds of a learned method have a run in the study folder: seeds 0, 1, ... up to the first missing."""
+    seeds = 0
+    while (run_dir(cfg, method.run(seeds)) / "config.json").is_file():
+        seeds += 1
+    return seeds
+
+
+def log(msg: str) -> None:
+    print(f"[study {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+@dataclasses.dataclass
+class Deadline:
+    """When to start no more work: at `at` (time.time()), or once `stop` is set (by SIGTERM, or by a run that came
+    back unfinished)."""
+
+    at: float = float("inf")
+    stop: threading.Event = dataclasses.field(default_factory=threading.Event)
+
+    @classmethod
+    def after(cls, seconds: float | None) -> Deadline:
+        """`seconds` [s] from now; None: never (only a signal stops the work)."""
+        return cls(time.time() + seconds if seconds is not None else float("inf"))
+
+    def passed(self) -> bool:
+        return self.stop.is_set() or time.time() >= self.at

@@ -1,0 +1,123 @@
+"""`GraphedPPO`: its update body is rsl-rl's PPO update (CPU), and the captured graph replays it (CUDA)."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+
+from newton_servo.rl.ppo_graph import GraphedPPO
+
+NUM_ENVS, STEPS, OBS, CRIT, ACT = 64, 8, 12, 15, 4
+GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+ALG = dict(num_learning_epochs=3, num_mini_batches=4, learning_rate=5e-4, desired_kl=0.01, schedule="adaptive",
+           entropy_coef=0.0, clip_param=0.2, value_loss_coef=1.0, max_grad_norm=1.0)
+
+
+def _obs(n: int, device: str) -> TensorDict:
+    return TensorDict({"policy": torch.randn(n, OBS, device=device), "critic": torch.randn(n, CRIT, device=device)},
+                      batch_size=[n])
+
+
+def _build(cls, device: str, **kw):
+    torch.manual_seed(0)
+    obs = _obs(NUM_ENVS, device)
+    actor = MLPModel(obs, GROUPS, "actor", ACT, hidden_dims=(32, 32),
+                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0}).to(device)
+    critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32)).to(device)
+    storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACT], device)
+    return cls(actor, critic, storage, device=device, **ALG, **kw)
+
+
+def _fill(alg, seed: int) -> None:
+    """A rollout of made-up transitions through the algorithm's own act / process_env_step / returns."""
+    g = torch.Generator().manual_seed(seed)
+    dev = alg.device
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            obs = TensorDict({"policy": torch.randn(NUM_ENVS, OBS, generator=g).to(dev),
+                              "critic": torch.randn(NUM_ENVS, CRIT, generator=g).to(dev)}, batch_size=[NUM_ENVS])
+            alg.act(obs)
+            rewards = torch.randn(NUM_ENVS, generator=g).to(dev)
+            dones = (torch.rand(NUM_ENVS, generator=g) < 0.05).to(dev)
+            alg.process_env_step(obs, rewards, dones, {"time_outs": torch.zeros(NUM_ENVS, device=dev)})
+        alg.compute_returns(obs)
+
+
+def _fill_alike(algs, it: int) -> None:
+    """The same rollout (same random draws) into each algorithm's storage."""
+    for alg in algs:
+        torch.manual_seed(100 + it)
+        _fill(alg, it)
+
+
+def _params(alg) -> torch.Tensor:
+    return torch.cat([p.detach().flatten().cpu() for p in chain_params(alg)])
+
+
+def chain_params(alg):
+    return list(alg.actor.parameters()) + list(alg.critic.parameters())
+
+
+def test_update_body_matches_rsl_rl_update_on_cpu():
+    ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu")
+    assert not ours.graph_update  # rsl-rl's own update on a CPU
+    assert torch.equal(_params(ref), _params(ours))
+    for it in range(3):
+        _fill_alike((ref, ours), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        torch.manual_seed(7 + it)  # the same permutation as rsl-rl's generator draws
+        ours.stage_inputs(torch.randperm(NUM_ENVS * STEPS))
+        ours.set_learning_rate(ours.learning_rate)
+        ours.update_body()
+        losses = ours.finish_update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), k
+        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-4, atol=1e-6)
+    assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))  # the updates did change the networks
+
+
+def test_checkpoint_is_device_neutral():
+    alg = _build(GraphedPPO, "cpu")
+    _fill(alg, 0)
+    alg.update()
+    saved = alg.save()
+    for g in saved["optimizer_state_dict"]["param_groups"]:
+        assert isinstance(g["lr"], float) and g["capturable"] is False
+    for s in saved["optimizer_state_dict"]["state"].values():
+        assert s["step"].device.type == "cpu"
+    other = _build(GraphedPPO, "cpu")
+    other.load(copy.deepcopy(saved), None, strict=True)
+    assert torch.equal(_params(other), _params(alg))
+    _fill(other, 1)
+    other.update()  # an optimiser loaded from the checkpoint steps
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_graph_replays_the_eager_update():
+    eager = _build(GraphedPPO, "cuda:0", graph_update=False)
+    graphed = _build(GraphedPPO, "cuda:0")
+    assert graphed.graph_update and not eager.graph_update
+    for it in range(4):  # 0: warm-up (eager), 1: capture + replay, 2-3: replays
+        _fill_alike((eager, graphed), it)
+        torch.manual_seed(7 + it)
+        losses_ref = eager.update()
+        torch.manual_seed(7 + it)
+        losses = graphed.update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-3, abs=1e-5), (it, k)
+        torch.testing.assert_close(_params(graphed), _params(eager), rtol=1e-3, atol=1e-5)
+    assert graphed.graph_captured
+    saved = graphed.save()  # and a graphed run's checkpoint loads on the CPU
+    cpu = _build(GraphedPPO, "cpu")
+    cpu.load(copy.deepcopy(saved), None, strict=True)
+    _fill(cpu, 9)
+    cpu.update()

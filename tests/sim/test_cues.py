@@ -1,0 +1,112 @@
+"""The rasterised cue against the analytic projection of the sphere, visibility, occlusion, and the
+agreement of the rasterised and ray-traced paths (SPEC 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import ellipse_centre_px, make_env, random_in_frame_targets
+from newton_servo.config import SceneConfig
+from newton_servo.sim.scene import DistractorSpec, SceneSpec, author_scene
+
+MOUNT = np.array([0.06, 0.0, 0.0])
+
+
+def cue_px(env):
+    cue = env.perception.cue.numpy()
+    w, h = env.perception.width, env.perception.height
+    _, _, cx, cy = env.servo.scene.camera.intrinsics()
+    return np.stack([cue[:, 0] * w + cx, cue[:, 1] * h + cy], 1), cue
+
+
+def place_rel(env, rel):
+    drone = np.tile([0.0, 0.0, 1.5], (env.num_envs, 1))
+    env.place(drone, drone + MOUNT + rel)
+
+
+def test_centroid_matches_analytic_projection(device):
+    rng = np.random.default_rng(2)
+    env = make_env(32, device)
+    rel = random_in_frame_targets(rng, 32)
+    place_rel(env, rel)
+    px, cue = cue_px(env)
+    k = env.servo.scene.camera.intrinsics()
+    want = np.array([ellipse_centre_px(r, 0.25, k) for r in rel])
+    assert (cue[:, 3] == 1.0).all()
+    assert np.abs(px - want).max() < 0.5
+    # d is the mean forward depth of the visible surface: between the front and the centre of the sphere
+    depth = cue[:, 2] * env.cfg.perception.depth_range_m
+    assert np.all(depth > rel[:, 0] - 0.25 - 1e-4) and np.all(depth < rel[:, 0])
+
+
+def test_visibility_at_border_and_behind(device):
+    n = 64
+    env = make_env(n, device)
+    k = env.servo.scene.camera.intrinsics()
+    edge = 2.0 * 32.0 / k[0]  # lateral offset of the right frame edge at 2 m
+    rel = np.zeros((n, 3))
+    rel[:, 0] = 2.0
+    rel[:, 1] = -np.linspace(edge - 0.1, edge + 0.3, n)  # sweep the target out over the right edge
+    rel[-1] = [-2.0, 0.0, 0.0]  # behind the camera
+    place_rel(env, rel)
+    count = env.perception.pixel_count.numpy()
+    cue = env.perception.cue.numpy()
+    visible = cue[:, 3] == 1.0
+    np.testing.assert_array_equal(visible, count >= env.cfg.perception.min_visible_px)
+    assert np.all(cue[~visible, :3] == 0.0)  # the cue is zeroed when not visible
+    assert np.any((count > 0) & ~visible)  # a sliver below the threshold is not visible
+    assert count[-1] == 0 and not visible[-1]
+    assert np.all(np.diff(count[:-1]) <= 0)  # fewer pixels as it leaves the frame
+    assert np.all(cue[visible, 0] > 0.3)  # what remains is at the right edge (u near +0.5)
+
+
+def _scene_with(tmp_path, name, **spec):
+    path = tmp_path / name
+    author_scene(SceneSpec(**spec), path)
+    return {"scene": SceneConfig(usd_path=str(path))}
+
+
+def test_occluding_box_hides_target(device, tmp_path):
+    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.8, position_m=(1.5, 0.0, 1.5), color=(0.5, 0.5, 0.5))
+    env = make_env(2, device, **_scene_with(tmp_path, "occ.usda", distractors=(occluder,)))
+    env.place(np.tile([0.0, 0.0, 1.5], (2, 1)), np.array([[3.0, 0.0, 1.5], [3.0, 0.0, 2.6]]))
+    cue = env.perception.cue.numpy()
+    assert cue[0, 3] == 0.0  # wholly behind the box
+    assert cue[1, 3] == 1.0  # above the box's silhouette: visible again
+
+
+def test_cue_follows_green_target_not_red_decoy(device, tmp_path):
+    decoy = DistractorSpec(name="Decoy", shape="box", size_m=0.4, position_m=(3.0, 0.7, 1.5), color=(1.0, 0.0, 0.0))
+    env = make_env(1, device, **_scene_with(tmp_path, "green.usda", target_color=(0.0, 1.0, 0.0), distractors=(decoy,)))
+    env.place(np.array([[0.0, 0.0, 1.5]]), np.array([[3.0, -0.5, 1.5]]))
+    cue = env.perception.cue.numpy()[0]
+    k = env.servo.scene.camera.intrinsics()
+    want = ellipse_centre_px(np.array([3.0, -0.5, 0.0]) - MOUNT, 0.25, k)
+    assert cue[3] == 1.0
+    assert cue[0] * 64 + 32 == pytest.approx(want[0], abs=0.5)  # the green target, to the right (-y)
+
+
+def test_rasterised_and_raytraced_agree(device):
+    rng = np.random.default_rng(3)
+    n = 24
+    rel = random_in_frame_targets(rng, n - 4, margin_px=1.0)
+    rel = np.concatenate([rel, [[-2.0, 0.0, 0.0], [2.0, 3.0, 0.0], [1.5, 0.0, -3.0], [6.0, 0.0, 0.0]]])
+    yaw = rng.uniform(-0.3, 0.3, n)
+    out = {}
+    for mode in ("rasterised", "raytraced"):
+        env = make_env(n, device, **{"perception.mode": mode})
+        drone = np.tile([0.0, 0.0, 1.5], (n, 1))
+        quat = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], 1)
+        # rel is in the drone's (yawed) frame
+        c, s = np.cos(yaw), np.sin(yaw)
+        rel_w = np.stack([c * (rel[:, 0] + 0.06) - s * rel[:, 1], s * (rel[:, 0] + 0.06) + c * rel[:, 1], rel[:, 2]], 1)
+        env.place(drone, drone + rel_w, drone_quat_xyzw=quat)
+        out[mode] = (cue_px(env)[0], env.perception.cue.numpy(), env.perception.pixel_count.numpy())
+    (px_r, cue_r, n_r), (px_t, cue_t, n_t) = out["rasterised"], out["raytraced"]
+    np.testing.assert_array_equal(cue_r[:, 3], cue_t[:, 3])
+    vis = cue_r[:, 3] == 1.0
+    assert vis.sum() >= n - 4
+    assert np.abs(px_r[vis] - px_t[vis]).max() < 1.0
+    assert np.abs(cue_r[vis, 2] - cue_t[vis, 2]).max() * 5.0 < 0.05  # mean depth within 5 cm
+    assert np.abs(n_r[vis] - n_t[vis]).max() <= 0.2 * n_r[vis].max()
