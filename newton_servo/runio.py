@@ -194,7 +194,9 @@ def short_revision() -> str:
 
 CURVE_KEYS = ("iteration", "env_steps", "progress", "steps_per_s", "Episode_Reward/total", "Metrics/episode_length",
               "Metrics/success", "Metrics/center_error", "Metrics/depth_error_m", "Metrics/visibility",
-              "Metrics/survival", "collect_s", "learn_s")
+              "Metrics/survival", "collect_s", "learn_s", "learning_rate", "action_std", "Loss/entropy",
+              "Loss/value")
+"""The columns of a run's curves.csv (older runs lack the last four)."""
 
 
 def write_curves(run_dir, history: list[dict]) -> None:

@@ -74,8 +74,11 @@ class ServoRunner(OnPolicyRunner):
         return progress(self.curriculum, iteration, self.total_iterations)
 
     def learn(self, num_learning_iterations: int | None = None, init_at_random_ep_len: bool = False) -> None:
-        """Train from `current_learning_iteration` (completed iterations) up to `total_iterations`."""
+        """Train from `current_learning_iteration` (completed iterations) up to `total_iterations`; with
+        `init_at_random_ep_len`, from random points of the environments' episodes (`randomize_episode_lengths`)."""
         env, alg, cfg = self.env, self.alg, self.cfg
+        if init_at_random_ep_len:
+            randomize_episode_lengths(env)
         log_dir = self.logger.log_dir if self.gpu_global_rank == 0 else None
         self.logger.init_logging_writer()
         start = self.current_learning_iteration
@@ -119,3 +122,9 @@ class ServoRunner(OnPolicyRunner):
                 break
         if self.logger.writer is not None:
             self.logger.writer.flush()
+
+
+def randomize_episode_lengths(env) -> None:
+    """Put every environment at a random step of its episode, uniform in [0, max_episode_length) (torch's RNG), so
+    that time-outs, and the resets after them, spread over the episode length instead of coming all at once."""
+    env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=int(env.max_episode_length))

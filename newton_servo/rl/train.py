@@ -77,7 +77,7 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
                                                     "command": sys.argv, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     t0 = time.time()
     if runner.current_learning_iteration < cfg.total_iterations:
-        runner.learn()
+        runner.learn(init_at_random_ep_len=cfg.init_at_random_ep_len)
     runner.train_wall_s = time.time() - t0
     if rank == 0 and run_finished(runner):  # a run stopped early keeps its checkpoint, to be resumed, and no policy
         export_policy(runner, run_dir)

@@ -83,6 +83,9 @@ class TrainConfig:
     save_interval: int = 50
     """Iterations between checkpoints."""
     seed: int = 0
+    init_at_random_ep_len: bool = False
+    """Start training with every environment at a random point of its episode (uniform in [0, max length)), as
+    IsaacLab does, so that the environments do not all time out, and reset, at the same step."""
 
     @property
     def steps_per_iteration(self) -> int:

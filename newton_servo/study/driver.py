@@ -21,7 +21,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-from newton_servo.config import REPO_ROOT, to_dict
+from newton_servo.config import REPO_ROOT, apply_overrides, to_dict
 from newton_servo.devices import resolve_device
 from newton_servo.rl.train import train_job
 from newton_servo.rl.train_config import TrainConfig, load_run_config, make_train_config, resume_config, run_done
@@ -60,12 +60,20 @@ def check_run_settings(cfg: StudyConfig, path) -> None:
     be reported under the study's budget."""
     if not (path / "config.json").is_file():
         return
-    saved = load_run_config(path)
-    have = {"num_envs": saved.env.num_envs, "budget": saved.budget_env_steps, "iterations": saved.iterations}
-    want = {"num_envs": cfg.num_envs, "budget": cfg.budget_env_steps, "iterations": 0}
+    saved = to_dict(load_run_config(path))
+    have = {"num_envs": saved["env"]["num_envs"], "budget": saved["budget_env_steps"], "iterations": saved["iterations"],
+            **{key: _at(saved, key) for key, _ in cfg.overrides}}
+    want = {"num_envs": cfg.num_envs, "budget": cfg.budget_env_steps, "iterations": 0,
+            **{key: _at(to_dict(apply_overrides(TrainConfig(), {key: value})), key) for key, value in cfg.overrides}}
     if have != want:
         raise RunError(f"{path} was trained with {have}, but this study asks for {want}: use another --out, or "
                        f"the same --budget and --num-envs as before")
+
+
+def _at(d: dict, key: str):
+    for k in key.split("."):
+        d = d[k]
+    return d
 
 
 def check_finished_work(parts: list[Part]) -> None:
@@ -124,7 +132,7 @@ def run_config(cfg: StudyConfig, run: RunId, device: str) -> tuple[TrainConfig, 
     if (path / "config.json").is_file():  # its settings were checked (check_finished_work)
         return resume_config(path, device), True
     return make_train_config(resolve_device(device), cfg.num_envs, cfg.budget_env_steps, run.curriculum, run.obs,
-                             seed=run.seed), False
+                             seed=run.seed, overrides=dict(cfg.overrides)), False
 
 
 def train_one(cfg: StudyConfig, run: RunId, quiet: bool, device: str | None = None, deadline: Deadline | None = None,

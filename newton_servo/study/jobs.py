@@ -63,6 +63,10 @@ class StudyConfig:
     stop_after_s: float | None = None
     """Start no training run or evaluation after this many seconds [s] (those running finish), so a study
     can be done in parts that each fit a time slot; None: run to the end."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """(dotted TrainConfig field, value) pairs every training run of the study is made with (a recipe)."""
+    policy_runs: int = 1
+    """Evaluation runs of a learned policy (from POLICY_EVAL_SEED on); its spread over the study is its seeds'."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +95,49 @@ class SweepConfig:
                            f"{self.num_envs:,} environments ({smallest:,} env-steps)")
         if self.seeds < 2:
             raise RunError("the sweep compares budgets over seeds: it needs at least 2 seeds")
+
+
+BASELINE = "baseline"
+CANDIDATES: dict[str, dict] = {
+    BASELINE: {},  # the recipe of the committed study (results/, 2026-12-15): SPEC 5's PPO as IsaacLab's quadcopter
+    "random_start": {"init_at_random_ep_len": True},
+    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},
+    "random_start_obs_norm": {"init_at_random_ep_len": True, "ppo.obs_normalization": True},
+    "random_start_ramp40": {"init_at_random_ep_len": True, "curriculum.ramp_fraction": 0.4},
+    "random_start_kl005": {"init_at_random_ep_len": True, "ppo.desired_kl": 0.005},
+}
+"""The stated grid: TrainConfig overrides of each candidate recipe, the same for every curriculum."""
+@dataclasses.dataclass(frozen=True)
+class RecipeConfig:
+    out: str = str(REPO_ROOT / "results" / "recipe")
+    candidates: tuple[str, ...] = tuple(CANDIDATES)
+    search_seeds: tuple[int, ...] = (0, 1, 2)
+    heldout_seeds: tuple[int, ...] = (100, 101, 102, 103, 104)
+    """Never seen by the search."""
+    curriculum: str = "visual"
+    """The main job's curriculum."""
+    budget_env_steps: int = 12_000_000
+    num_envs: int = CPU_NUM_ENVS
+    device: str = "cpu"
+    episodes: int = 200
+    runs: int = 5
+    """Evaluation runs of each seed's policy (the main job's protocol: 5 x 200 episodes, hard static)."""
+    jobs: int = 1
+    stop_after_s: float | None = None
+    recipe: str | None = None
+    """Skip the search: validate this candidate on the held-out seeds."""
+    search_only: bool = False
+    """Stop after the search (its part of the grid can be searched on one machine, the rest on another)."""
+
+    def __post_init__(self):
+        unknown = [c for c in self.candidates + ((self.recipe,) if self.recipe else ()) if c not in CANDIDATES]
+        if unknown:
+            raise RunError(f"unknown recipe {unknown[0]!r} (the grid: {', '.join(CANDIDATES)})")
+        if set(self.search_seeds) & set(self.heldout_seeds):
+            raise RunError(f"held-out seeds {sorted(set(self.search_seeds) & set(self.heldout_seeds))} are also search "
+                           "seeds: they must be apart")
+        if not self.heldout_seeds or (self.recipe is None and not self.search_seeds):
+            raise RunError("the search needs search seeds and held-out seeds")
 
 
 BUDGET_DIR = "budget_"
@@ -202,9 +249,9 @@ def eval_path(cfg: StudyConfig, job: EvalJob) -> pathlib.Path:
 
 
 def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
-    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over one
-    run from POLICY_EVAL_SEED (its runs are its training seeds)."""
-    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (1, POLICY_EVAL_SEED)
+    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over
+    `policy_runs` runs (one in the paper's study: its runs are its training seeds) from POLICY_EVAL_SEED."""
+    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (cfg.policy_runs, POLICY_EVAL_SEED)
 
 
 def saved_seeds(cfg: StudyConfig, method: Method = DIRECT) -> int:

@@ -138,3 +138,41 @@ def test_episode_means_average_over_steps_with_finished_episodes():
     assert logs == pytest.approx({"Metrics/a": 2.0, "Metrics/b": 1.0, "Metrics/has_episodes": 3 / 8})
     empty = episode_means(keys, [0.0, 0.0, 0.0], 8)
     assert math.isnan(empty["Metrics/a"]) and math.isnan(empty["Metrics/b"]) and empty["Metrics/has_episodes"] == 0.0
+
+
+CALM = {"reset.lin_vel_range_mps": 0.0, "reset.yaw_range_rad": 0.0, "task.smoothing_alpha": 0.0,
+        "sim.episode_length_s": 1.0}  # 50-step episodes of drones that hover
+
+
+def first_time_outs(env, steps: int) -> np.ndarray:
+    """The step (1-based) at which each environment first timed out while hovering (-1: none)."""
+    hover = torch.zeros(env.num_envs, 4)
+    hover[:, 0] = env.hover_action
+    first = np.full(env.num_envs, -1)
+    for k in range(steps):
+        timed_out = env.step(hover)[3]["time_outs"].numpy() > 0.5
+        first[(first < 0) & timed_out] = k + 1
+    return first
+
+
+def test_random_episode_starts_spread_the_first_time_outs():
+    from conftest import make_env
+    from newton_servo.rl.runner import randomize_episode_lengths
+
+    together = first_time_outs(make_env(64, **CALM), 50)
+    assert (together == 50).all()  # all at once, one episode length after the reset
+    env = make_env(64, **CALM)
+    torch.manual_seed(0)
+    randomize_episode_lengths(env)
+    spread = first_time_outs(env, 50)
+    assert (spread > 0).all() and len(set(spread.tolist())) >= 25  # every one within an episode, at many steps
+    assert spread.min() <= 5 and spread.max() >= 45
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_training_honours_init_at_random_ep_len(tmp_path, flag):
+    """10-step episodes, one iteration of 8 steps: only random starts let episodes reach their time limit."""
+    cfg = tiny(**{"init_at_random_ep_len": flag, "env.sim.episode_length_s": 0.2, "iterations": 1})
+    row = train(cfg, tmp_path / "run", quiet=True).history[0]
+    time_outs = row["Episode_Termination/time_out"] if row["Metrics/has_episodes"] > 0 else 0.0
+    assert (time_outs > 0) == flag
