@@ -320,20 +320,19 @@ def _coerce(value, hint, key: str):
     return value
 
 
+def flatten_overrides(overrides: dict, prefix: str = "") -> dict:
+    """Nested override dicts as dotted keys: `{"ppo": {"gamma": 0.9}}` -> `{"ppo.gamma": 0.9}`."""
+    out = {}
+    for k, v in overrides.items():
+        out.update(flatten_overrides(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
 def apply_overrides(cfg, overrides: dict):
     """A copy of `cfg` with dotted-key overrides (`{"env.reward.weight_center": 5}`), checked against the
     field types; nested dicts are flattened first. Unknown fields are refused by name."""
-
-    def flatten(d, prefix=""):
-        for k, v in d.items():
-            key = f"{prefix}{k}"
-            if isinstance(v, dict):
-                yield from flatten(v, key + ".")
-            else:
-                yield key, v
-
     out = cfg
-    for key, value in flatten(overrides):
+    for key, value in flatten_overrides(overrides).items():
         node, parts = out, key.split(".")
         for i, name in enumerate(parts):
             if not dataclasses.is_dataclass(node) or name not in {f.name for f in dataclasses.fields(node)}:

@@ -14,7 +14,8 @@ import pathlib
 import sys
 from collections.abc import Callable
 
-from newton_servo.config import CPU_NUM_ENVS, GPU_NUM_ENVS, ConfigError
+from newton_servo.config import CPU_NUM_ENVS, GPU_NUM_ENVS, ConfigError, apply_overrides, flatten_overrides
+from newton_servo.rl.train_config import TrainConfig
 from newton_servo.runio import EXIT_PARTIAL, RunError
 from newton_servo.sim.scene import SceneError
 
@@ -118,6 +119,17 @@ def add_part_arguments(p: ArgumentParser, d, outputs: str, saved: str) -> None:
     p.add_argument("--report-only", action="store_true",
                    help=f"rewrite {outputs} in --out from its files, training and evaluating nothing (no GPU needed); "
                         f"{saved} default to its runs'")
+    p.add_argument("--config", type=existing_file,
+                   help="JSON of TrainConfig fields every training run is made with (a recipe; nested or dotted keys), "
+                        "e.g. configs/recipe_study_2026-12-15.json for the committed study's")
+
+
+def run_overrides(config_file: str | None) -> tuple[tuple[str, object], ...]:
+    """The training runs' overrides from `--config` as sorted (dotted field, value) pairs, checked now (ConfigError
+    for an unknown field or a value of the wrong type)."""
+    overrides = flatten_overrides(parse_overrides([], config_file))
+    apply_overrides(TrainConfig(), overrides)
+    return tuple(sorted(overrides.items()))
 
 
 GPU_JOBS = 8

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from newton_servo.cli import GPU_JOBS, ArgumentParser, add_part_arguments, print_left, run_main
+from newton_servo.cli import GPU_JOBS, ArgumentParser, add_part_arguments, print_left, run_main, run_overrides
 from newton_servo.config import default_num_envs
 from newton_servo.devices import resolve_device
 from newton_servo.study.jobs import SweepConfig
@@ -53,7 +53,8 @@ def main(argv: list[str]) -> int:
     cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or (GPU_BUDGETS if gpu else CPU_BUDGETS)),
                       seeds=args.seeds or d.seeds, num_envs=args.num_envs or default_num_envs(device), device=device,
                       episodes=args.episodes or d.episodes, jobs=args.jobs or (GPU_JOBS if gpu else 1),
-                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
+                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
+                      overrides=run_overrides(args.config))
     result = run_sweep(cfg)
     return print_left(result.left, args.stop_after) if result.left.any else _print_result(result, cfg)
 

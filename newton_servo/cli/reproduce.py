@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from newton_servo.cli import GPU_JOBS, ArgumentParser, add_part_arguments, positive_int, print_left, run_main
+from newton_servo.cli import (
+    GPU_JOBS, ArgumentParser, add_part_arguments, positive_int, print_left, run_main, run_overrides,
+)
 from newton_servo.config import default_num_envs
 from newton_servo.devices import resolve_device
 from newton_servo.study.jobs import StudyConfig
@@ -36,7 +38,8 @@ def main(argv: list[str]) -> int:
                       budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET),
                       num_envs=args.num_envs or default_num_envs(device), episodes=args.episodes or d.episodes,
                       jobs=args.jobs or (GPU_JOBS * args.gpus if gpu else 1), gpus=args.gpus,
-                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after)
+                      stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
+                      overrides=run_overrides(args.config))
     result = run_study(cfg)
     return print_left(result.left, args.stop_after) if result.left.any else _print_result(result, cfg)
 

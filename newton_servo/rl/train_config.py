@@ -35,7 +35,8 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     clip_param: float = 0.2
-    entropy_coef: float = 0.0
+    entropy_coef: float = 0.005
+    """Weight of the policy's entropy bonus (the recipe of results/recipe/; IsaacLab's quadcopter uses 0)."""
     value_loss_coef: float = 1.0
     max_grad_norm: float = 1.0
     obs_normalization: bool = False
@@ -83,9 +84,10 @@ class TrainConfig:
     save_interval: int = 50
     """Iterations between checkpoints."""
     seed: int = 0
-    init_at_random_ep_len: bool = False
+    init_at_random_ep_len: bool = True
     """Start training with every environment at a random point of its episode (uniform in [0, max length)), as
-    IsaacLab does, so that the environments do not all time out, and reset, at the same step."""
+    IsaacLab does, so that the environments do not all time out, and reset, at the same step (the recipe of
+    results/recipe/)."""
 
     @property
     def steps_per_iteration(self) -> int:

@@ -85,6 +85,8 @@ class SweepConfig:
     """Training runs at once (several fit on one GPU; on a CPU keep 1)."""
     stop_after_s: float | None = None
     """Start no training run or evaluation after this many seconds [s]; None: run to the end."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """(dotted TrainConfig field, value) pairs every run is made with (a recipe)."""
 
     def __post_init__(self):
         if not self.budgets or len(set(self.budgets)) != len(self.budgets):
@@ -98,15 +100,18 @@ class SweepConfig:
 
 
 BASELINE = "baseline"
+_OLD = {"init_at_random_ep_len": False, "ppo.entropy_coef": 0.0}
+_RANDOM_START = {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.0}
 CANDIDATES: dict[str, dict] = {
-    BASELINE: {},  # the recipe of the committed study (results/, 2026-12-15): SPEC 5's PPO as IsaacLab's quadcopter
-    "random_start": {"init_at_random_ep_len": True},
-    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},
-    "random_start_obs_norm": {"init_at_random_ep_len": True, "ppo.obs_normalization": True},
-    "random_start_ramp40": {"init_at_random_ep_len": True, "curriculum.ramp_fraction": 0.4},
-    "random_start_kl005": {"init_at_random_ep_len": True, "ppo.desired_kl": 0.005},
+    BASELINE: _OLD,  # the recipe of the committed study (results/, 2026-12-15): SPEC 5's PPO as IsaacLab's quadcopter
+    "random_start": _RANDOM_START,
+    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},  # the recipe since 2026-12-16
+    "random_start_obs_norm": {**_RANDOM_START, "ppo.obs_normalization": True},
+    "random_start_ramp40": {**_RANDOM_START, "curriculum.ramp_fraction": 0.4},
+    "random_start_kl005": {**_RANDOM_START, "ppo.desired_kl": 0.005},
 }
-"""The stated grid: TrainConfig overrides of each candidate recipe, the same for every curriculum."""
+"""The stated grid: the TrainConfig fields each candidate recipe sets (every field the grid moves, so that a
+candidate does not depend on the defaults), the same for every curriculum."""
 @dataclasses.dataclass(frozen=True)
 class RecipeConfig:
     out: str = str(REPO_ROOT / "results" / "recipe")
@@ -148,7 +153,7 @@ def budget_study(cfg: SweepConfig, budget: int) -> StudyConfig:
     """The study-layout folder of one budget: its runs and evaluations."""
     return StudyConfig(out=str(pathlib.Path(cfg.out) / f"{BUDGET_DIR}{budget}"), seeds=cfg.seeds,
                        budget_env_steps=budget, num_envs=cfg.num_envs, device=cfg.device, episodes=cfg.episodes,
-                       jobs=cfg.jobs)
+                       jobs=cfg.jobs, overrides=cfg.overrides)
 
 
 @dataclasses.dataclass(frozen=True)

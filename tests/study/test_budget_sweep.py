@@ -106,3 +106,17 @@ def test_sweep_end_to_end_skips_what_is_done_and_stops_in_parts(tmp_path, repo_r
         from newton_servo.study.sweep import run_sweep
 
         run_sweep(SweepConfig(out=str(out), budgets=(768, 1536), seeds=2, num_envs=16, episodes=4), quiet=True)
+
+
+def test_a_recipe_file_is_checked_before_any_work(tmp_path, capsys):
+    """--config gives every run a recipe (TrainConfig fields); an unknown field is refused with one line."""
+    from newton_servo.cli import run_overrides
+
+    good = tmp_path / "recipe.json"
+    good.write_text('{"init_at_random_ep_len": true, "ppo": {"entropy_coef": 0.005}}')
+    assert run_overrides(str(good)) == (("init_at_random_ep_len", True), ("ppo.entropy_coef", 0.005))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"ppo": {"entropy": 0.005}}')
+    out = tmp_path / "sweep"
+    code = run_main(main, ["--budgets", "1M", "2M", "--device", "cpu", "--config", str(bad), "--out", str(out)])
+    assert code == 2 and "unknown config field 'ppo.entropy'" in capsys.readouterr().err and not out.exists()
