@@ -109,13 +109,21 @@ CANDIDATES: dict[str, dict] = {
     "random_start_obs_norm": {**_RANDOM_START, "ppo.obs_normalization": True},
     "random_start_ramp40": {**_RANDOM_START, "curriculum.ramp_fraction": 0.4},
     "random_start_kl005": {**_RANDOM_START, "ppo.desired_kl": 0.005},
+    # the second round, around the first round's winner
+    "random_start_entropy01": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.01},
+    "random_start_entropy_ramp40": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
+                                    "curriculum.ramp_fraction": 0.4},
 }
 """The stated grid: the TrainConfig fields each candidate recipe sets (every field the grid moves, so that a
 candidate does not depend on the defaults), the same for every curriculum."""
+FIRST_ROUND = (BASELINE, "random_start", "random_start_entropy", "random_start_obs_norm", "random_start_ramp40",
+               "random_start_kl005")
+SECOND_ROUND = ("random_start_entropy", "random_start_entropy01", "random_start_entropy_ramp40")
+"""The first round's winner and two variants of it, searched on the same seeds and validated on fresh ones."""
 @dataclasses.dataclass(frozen=True)
 class RecipeConfig:
     out: str = str(REPO_ROOT / "results" / "recipe")
-    candidates: tuple[str, ...] = tuple(CANDIDATES)
+    candidates: tuple[str, ...] = FIRST_ROUND
     search_seeds: tuple[int, ...] = (0, 1, 2)
     heldout_seeds: tuple[int, ...] = (100, 101, 102, 103, 104)
     """Never seen by the search."""
