@@ -18,7 +18,12 @@ from newton_servo.kernels.params import TaskConsts
 
 @wp.func
 def sigmoid(x: float) -> float:
-    return 1.0 / (1.0 + wp.exp(-x))
+    """The logistic function, without overflow on either side (an exp of a large argument would make the tape's
+    adjoint inf / inf = NaN once the target is far outside the image)."""
+    if x >= 0.0:
+        return 1.0 / (1.0 + wp.exp(-x))
+    e = wp.exp(x)
+    return e / (1.0 + e)
 
 
 @wp.kernel

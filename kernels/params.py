@@ -44,6 +44,8 @@ class TaskConsts:
     yaw_range_rad: float
     lin_vel_range_mps: float
     target_min_depth_m: float
+    tilt_range_rad: float
+    ang_vel_range_rad_s: float
     min_height_m: float
     max_height_m: float
     min_up_z: float

@@ -100,8 +100,18 @@ def reset_envs(
     depth = wp.randf(rng, consts.target_min_depth_m, wp.max(p.target_max_depth_m, consts.target_min_depth_m))
     lateral = wp.randf(rng, -p.target_max_lateral_m, p.target_max_lateral_m)
     vertical = wp.randf(rng, -p.target_max_vertical_m, p.target_max_vertical_m)
+    anchor = pos + wp.quat_rotate(q, wp.vec3(depth, lateral, vertical))  # ahead of the heading, whatever the tilt
+    if consts.tilt_range_rad > 0.0:  # drawn last: a level reset keeps its random stream
+        tr = consts.tilt_range_rad
+        roll = wp.randf(rng, -tr, tr)
+        pitch = wp.randf(rng, -tr, tr)
+        q = q * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
+        body_q[b] = wp.transform(pos, q)
+    if consts.ang_vel_range_rad_s > 0.0:
+        wr = consts.ang_vel_range_rad_s
+        rates_b = wp.vec3(wp.randf(rng, -wr, wr), wp.randf(rng, -wr, wr), wp.randf(rng, -wr, wr))
+        body_qd[b] = wp.spatial_vector(vel, wp.quat_rotate(q, rates_b))  # body_qd's angular part is world frame
     rng_state[env] = rng
-    anchor = pos + wp.quat_rotate(q, wp.vec3(depth, lateral, vertical))
     target_anchor_w[env] = anchor
     tb = env * bodies_per_world + target_body
     body_q[tb] = wp.transform(anchor, wp.quat_identity())

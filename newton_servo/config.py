@@ -127,6 +127,11 @@ class ResetConfig:
     """Initial linear velocity uniform per axis in [-lin_vel_range_mps, lin_vel_range_mps]."""
     target_min_depth_m: float = 1.0
     """Target depth ahead of the drone uniform in [target_min_depth_m, TaskParams.target_max_depth_m]."""
+    tilt_range_rad: float = 0.0
+    """Initial roll and pitch each uniform in [-tilt_range_rad, tilt_range_rad] (0: level; the gains' tuning task
+    tilts, see `control.tuning.TUNING_RESET`). Drawn after the target, so 0 leaves the random streams as before."""
+    ang_vel_range_rad_s: float = 0.0
+    """Initial body rates uniform per axis in [-ang_vel_range_rad_s, ang_vel_range_rad_s] [rad/s] (0: at rest)."""
 
 
 @dataclass(frozen=True)
@@ -268,6 +273,8 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (0.0 <= cfg.task.smoothing_alpha < 1.0, f"task.smoothing_alpha must be in [0, 1), got {cfg.task.smoothing_alpha}"),
         (cfg.task.moment_scale_nm >= 0.0, f"task.moment_scale_nm must be >= 0, got {cfg.task.moment_scale_nm}"),
         (cfg.task.target_max_depth_m >= cfg.reset.target_min_depth_m, f"task.target_max_depth_m ({cfg.task.target_max_depth_m}) is below reset.target_min_depth_m ({cfg.reset.target_min_depth_m})"),
+        (0.0 <= cfg.reset.tilt_range_rad < 1.5, f"reset.tilt_range_rad must be in [0, 1.5) rad, got {cfg.reset.tilt_range_rad}"),
+        (cfg.reset.ang_vel_range_rad_s >= 0.0, f"reset.ang_vel_range_rad_s must be >= 0, got {cfg.reset.ang_vel_range_rad_s}"),
         (cfg.termination.min_height_m < cfg.reset.spawn_height_m < cfg.termination.max_height_m, "reset.spawn_height_m must lie between the termination heights"),
         (cfg.reward.center_scale > 0.0 and cfg.reward.depth_scale_m > 0.0, "reward.center_scale and reward.depth_scale_m must be positive"),
     ]

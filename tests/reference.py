@@ -31,7 +31,12 @@ TRACES = {
 CEM_SCORE = dict(kind="classical3d", episodes=6, seed=3)
 """`score_population` of the hand-set and the naive gains (2 candidates x 6 episodes, common random numbers)."""
 GRADIENT = dict(num_envs=4, horizon=10, seed=5)
-"""A differentiable rollout of Classical 3D: its loss and gradient with respect to the tuned gains."""
+"""A differentiable rollout of Classical 3D: its loss and gradient with respect to `GRADIENT_GAINS`."""
+GRADIENT_GAINS = {"kp_u": 0.22342878008244021, "kd_u": 0.009371301038410034, "kd_wz": 0.022809354388273324,
+                  "kp_v": 1.5189208834296153, "kd_v": 0.038245879190426754, "kd_vz": 0.2729945441245459,
+                  "kp_r": 0.4633276018540235, "kd_r": 0.04628119818186961, "kp_p": 0.5072837888254759,
+                  "kd_p": 0.04226741234979225, "kp_d": 0.22472984976371096, "kd_d": 0.3312338864555293}
+"""Classical 3D's tuned gains at 288d4aa (configs/classical_gains.json then; the file has been retuned since)."""
 
 
 def trace_actions(name: str, hover: float) -> np.ndarray:
@@ -116,13 +121,11 @@ def cem_score(crn: bool = True) -> list[float]:
 
 def gradient() -> dict:
     from newton_servo.config import EnvConfig  # noqa: PLC0415
-    from newton_servo.control.agents import load_gains  # noqa: PLC0415
     from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig  # noqa: PLC0415
-    from newton_servo.control.tuning import gains_to_vector  # noqa: PLC0415
 
     r = DiffRollout(EnvConfig(), RolloutConfig(num_envs=GRADIENT["num_envs"], horizon=GRADIENT["horizon"]))
     r.reset(seed=GRADIENT["seed"])
-    loss, grad, _ = r.gradient(gains_to_vector(load_gains("classical3d")))
+    loss, grad, _ = r.gradient(np.array([GRADIENT_GAINS[k] for k in GRADIENT_GAINS]))
     return {"loss": loss, "grad": [float(x) for x in grad]}
 
 

@@ -1,9 +1,11 @@
-"""`scripts/tune_gains.py`: tune the classical controllers' gains under nominal static targets.
+"""`scripts/tune_gains.py`: tune the classical controllers' gains on the tuning task (hard static targets, initial
+roll and pitch in +-0.3 rad and body rates in +-1 rad/s; `newton_servo.control.tuning`).
 
-    tune_gains.py --controller classical3d --method cem [--generations 10] [--out configs/classical_gains.json]
+    tune_gains.py --controller classical3d --method cem [--generations 16] [--start naive] [--out configs/classical_gains.json]
 
-The result (gains, how they were found, what they score on the standard protocol) is merged into the
-gains file, which every later evaluation reads and none changes.
+The result (gains, how and on which task they were found, what they score on the standard protocol and on
+held-out tuning episodes) is merged into the gains file, which every later evaluation reads and none changes;
+the evaluations use the tuning with the best standard-protocol reward.
 """
 
 from __future__ import annotations
@@ -18,10 +20,11 @@ from newton_servo.devices import resolve_device
 
 
 def build_parser() -> ArgumentParser:
-    p = ArgumentParser(prog="tune_gains.py", description="Tune Classical Servo 2D / 3D gains (nominal static targets).")
+    p = ArgumentParser(prog="tune_gains.py", description="Tune Classical Servo 2D / 3D gains (the tuning task: hard "
+                       "static targets, tilted and rotating initial states).")
     p.add_argument("--controller", choices=[*CONTROLLERS, "both"], default="both")
     p.add_argument("--method", choices=["cem", "gradient"], default="cem")
-    p.add_argument("--generations", type=positive_int, default=10, help="CEM generations")
+    p.add_argument("--generations", type=positive_int, default=16, help="CEM generations")
     p.add_argument("--steps", type=positive_int, default=100, help="Adam steps (gradient method)")
     p.add_argument("--horizon", type=positive_int, default=150, help="policy steps per gradient window")
     p.add_argument("--start", choices=["hand", "naive"], default="hand",
@@ -33,8 +36,6 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--out", default=str(DEFAULT_GAINS), help="gains file to update (default configs/classical_gains.json)")
     p.add_argument("--eval-episodes", type=positive_int, default=200)
     p.add_argument("--eval-runs", type=positive_int, default=5)
-    p.add_argument("--make-default", action="store_true",
-                   help="make these the gains evaluations use (CEM results always are)")
     return p
 
 
@@ -42,7 +43,13 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     from newton_servo.control.diff_tuning import GradConfig, naive_gains  # noqa: PLC0415 (defers newton)
     from newton_servo.control.tuning import CEMConfig  # noqa: PLC0415 (defers newton)
-    from newton_servo.evaluation.gains import evaluate_gains, gains_entry, record_gains, tune  # noqa: PLC0415 (newton)
+    from newton_servo.evaluation.gains import (  # noqa: PLC0415 (defers newton)
+        evaluate_gains,
+        gains_entry,
+        heldout_scores,
+        record_gains,
+        tune,
+    )
     from newton_servo.evaluation.tables import format_table  # noqa: PLC0415 (defers newton, through the protocol)
 
     device = resolve_device(args.device)
@@ -57,10 +64,14 @@ def main(argv: list[str]) -> int:
         t0 = time.time()
         ev = evaluate_gains(kind, res["gains"], env_cfg, args.eval_episodes, args.eval_runs)
         print(format_table({f"{kind} ({args.method})": ev}), flush=True)
+        held = heldout_scores(kind, start, res["gains"], env_cfg, args.eval_episodes)
+        print(f"[newton-servo] held-out tuning episodes ({held['episodes']}): reward {held['start']:.2f} at the start, "
+              f"{held['tuned']:.2f} tuned", flush=True)
         entry = gains_entry(res, args.method, how, device, ev,
-                            f"{args.eval_runs} runs x {args.eval_episodes} episodes, hard static", time.time() - t0)
-        record_gains(args.out, kind, args.method, entry, args.make_default)
-        print(f"[newton-servo] wrote {args.out} ({kind})", flush=True)
+                            f"{args.eval_runs} runs x {args.eval_episodes} episodes, hard static, from evaluation seed 0",
+                            time.time() - t0, heldout=held, start=args.start)
+        chosen = record_gains(args.out, kind, entry)
+        print(f"[newton-servo] wrote {args.out} ({kind}; evaluations use its {chosen} tuning)", flush=True)
     return 0
 
 

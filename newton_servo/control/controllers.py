@@ -59,6 +59,15 @@ CONTROLLERS: tuple[str, ...] = ("classical2d", "classical3d")
 
 GAIN_NAMES = ("kp_u", "kd_u", "kd_wz", "kp_v", "kd_v", "kd_vz", "kp_r", "kd_r", "kp_p", "kd_p", "kp_d", "kd_d")
 """The tunable gains (signs and limits stay fixed)."""
+DEPTH_GAINS = ("kp_d", "kd_d")
+"""The depth loop's gains: Classical 3D uses them, 2D has no depth term."""
+
+
+def gains_used(kind: str) -> tuple[str, ...]:
+    """The gains of GAIN_NAMES that `kind`'s law uses (2D: ten, 3D: twelve): the ones a tuner moves."""
+    if kind not in CONTROLLERS:
+        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    return GAIN_NAMES if kind == CONTROLLERS[1] else tuple(n for n in GAIN_NAMES if n not in DEPTH_GAINS)
 
 
 class ClassicalServo:

@@ -1,6 +1,7 @@
-"""Gain tuning by gradient: Adam on the log-gains, through the differentiable rollout.
+"""Gain tuning by gradient: Adam on the log-gains the law uses, through the differentiable rollout.
 
-Each step draws fresh initial conditions (the environment's reset distribution, hard static), runs a
+Each step draws fresh initial conditions (the reset distribution of the given config: pass
+`tuning.tuning_env_config` for the tuning task, from its reset seeds), runs a
 truncated window of `horizon` policy steps on the tape and takes the gradient of the negated servo
 reward. Truncation keeps the gradient informative: over the full 500-step horizon it grows with the
 closed loop's sensitivity (see `scripts/grad_check.py`), while a window of a few seconds already
@@ -16,8 +17,9 @@ import time
 import numpy as np
 
 from newton_servo.config import EnvConfig
-from newton_servo.control.controllers import CONTROLLERS, GAIN_NAMES, ServoGains
+from newton_servo.control.controllers import CONTROLLERS, GAIN_NAMES, ServoGains, gains_used
 from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig
+from newton_servo.control.tuning import tuning_seed
 
 NAIVE_GAIN = 0.1
 """The naive start of both tuning methods in the comparison: every gain 0.1 (signs fixed)."""
@@ -48,16 +50,17 @@ def gradient_tune(kind: str, env_cfg: EnvConfig, cfg: GradConfig = GradConfig(),
     rollout = DiffRollout(env_cfg, RolloutConfig(num_envs=cfg.num_envs, horizon=cfg.horizon,
                                                  depth_control=kind == CONTROLLERS[1]))
     theta = np.log(np.array([getattr(start, n) for n in GAIN_NAMES], dtype=np.float64))
+    used = np.array([n in gains_used(kind) for n in GAIN_NAMES])
     m, v = np.zeros_like(theta), np.zeros_like(theta)
     b1, b2, eps = 0.9, 0.999, 1e-8
     history = []
     t0 = time.time()
     for step in range(cfg.steps):
-        rollout.reset(seed=cfg.seed * 100_003 + (step if cfg.resample else 0))
+        rollout.reset(seed=tuning_seed(cfg.seed, step if cfg.resample else 0))
         g = np.exp(theta)
         loss, dg, _ = rollout.gradient(g)
         grad = dg * g  # d loss / d log g
-        grad = np.where(np.isfinite(grad), grad, 0.0)
+        grad = np.where(np.isfinite(grad) & used, grad, 0.0)  # a gain the law does not use stays
         norm = float(np.linalg.norm(grad))
         if norm > cfg.grad_clip:
             grad *= cfg.grad_clip / norm
@@ -75,7 +78,7 @@ def gradient_tune(kind: str, env_cfg: EnvConfig, cfg: GradConfig = GradConfig(),
         "history": history,
         "wall_s": time.time() - t0,
         "how": (f"Adam (lr {cfg.lr}) on log-gains from the naive start (every gain {NAIVE_GAIN}), {cfg.steps} steps, "
-                f"each a {cfg.horizon}-step window of {cfg.num_envs} fresh hard-static episodes through Newton XPBD on a "
+                f"each a {cfg.horizon}-step window of {cfg.num_envs} fresh tuning-task episodes through Newton XPBD on a "
                 f"wp.Tape; analytic cue; gradient norm clipped at {cfg.grad_clip}; seed {cfg.seed}"),
         "config": dataclasses.asdict(cfg),
     }

@@ -14,6 +14,7 @@ from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig
 from newton_servo.kernels.diff import compute_servo_action
 from newton_servo.control.tuning import gains_to_vector
 from newton_servo.control.agents import load_gains
+from reference import GRADIENT_GAINS
 
 
 def central_fd(f, x, i, eps):
@@ -78,7 +79,7 @@ def rollout():
 @pytest.mark.parametrize("horizon", [10, 40])
 def test_tape_gradient_of_gains_matches_finite_differences(rollout, horizon):
     q0, qd0 = rollout.states[0].body_q.numpy().copy(), rollout.states[0].body_qd.numpy().copy()
-    g = gains_to_vector(load_gains("classical3d"))
+    g = np.array(list(GRADIENT_GAINS.values()))  # fixed gains (a tuning of 288d4aa), whatever the gains file holds
     _, grad, _ = rollout.gradient(g, horizon)
 
     def f(x):

@@ -154,3 +154,23 @@ def test_each_steps_log_is_a_snapshot_that_later_steps_leave_alone():
     for logs, at_step in kept:
         assert torch.equal(torch.stack([logs[k] for k in env.log_keys]), at_step)
     assert len({tuple(t.tolist()) for _, t in kept}) > 2  # the values did change between steps
+
+
+def test_reset_tilt_and_rates_follow_their_ranges():
+    """Random initial roll/pitch and body rates (the gains' tuning task) are drawn within their ranges, after every
+    other draw: the drone's heading, velocity and the target stay those of a level reset with the same seed."""
+    level = make_env(256)
+    tilted = make_env(256, **{"reset.tilt_range_rad": 0.3, "reset.ang_vel_range_rad_s": 1.0})
+    a, b = level.reset(seed=7), tilted.reset(seed=7)
+    full_a, full_b = level.obs_full_t.numpy(), tilted.obs_full_t.numpy()
+    g = full_b[:, 6:9]
+    pitch = np.arcsin(np.clip(g[:, 0], -1, 1))  # g_b = R^T (0, 0, -1): g_x = sin(pitch), g_y = -cos(pitch) sin(roll)
+    roll = np.arcsin(np.clip(-g[:, 1] / np.cos(pitch), -1, 1))
+    assert np.abs(pitch).max() <= 0.3 + 1e-5 and np.abs(roll).max() <= 0.3 + 1e-5
+    assert np.abs(pitch).max() > 0.25 and np.abs(roll).max() > 0.25  # the range is used, not a level start
+    w = full_b[:, 3:6]
+    assert np.abs(w).max() <= 1.0 + 1e-5 and np.abs(w).max() > 0.9 and np.abs(w).mean() > 0.3
+    np.testing.assert_allclose(full_a[:, 3:9], np.tile([0.0, 0.0, 0.0, 0.0, 0.0, -1.0], (256, 1)), atol=1e-6)
+    anchor_a, anchor_b = level.target_anchor_w.numpy(), tilted.target_anchor_w.numpy()
+    np.testing.assert_allclose(anchor_a, anchor_b, atol=1e-6)  # same stream up to the new draws, target ahead
+    assert not np.allclose(a["policy"].numpy(), b["policy"].numpy())
