@@ -25,6 +25,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--heldout-seeds", type=non_negative_int, nargs="+", default=list(d.heldout_seeds))
     p.add_argument("--recipe", choices=list(CANDIDATES), help="skip the search: validate this recipe")
     p.add_argument("--search-only", action="store_true", help="stop after the search (writes search.json)")
+    p.add_argument("--no-baseline", action="store_true", help="validate the recipe alone (no baseline beside it)")
     p.add_argument("--curriculum", default=d.curriculum)
     p.add_argument("--budget", type=positive_int, help=f"env-steps per run (default {CPU_BUDGET:,} CPU, {GPU_BUDGET:,} GPU)")
     p.add_argument("--num-envs", type=positive_int, help="training environments (default 1024 CPU, 4096 GPU)")
@@ -46,7 +47,7 @@ def main(argv: list[str]) -> int:
                        num_envs=args.num_envs or default_num_envs(device), device=device, episodes=args.episodes,
                        runs=args.runs, jobs=args.jobs or (GPU_JOBS if gpu else 1),
                        stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after, recipe=args.recipe,
-                       search_only=args.search_only)
+                       search_only=args.search_only, baseline=not args.no_baseline)
     result = run_recipe(cfg)
     if result.left.any:
         return print_left(result.left, args.stop_after)

@@ -26,7 +26,9 @@ class ServoRunner(OnPolicyRunner):
     """On-policy PPO runner over a `ServoEnv`.
 
     Under `torchrun` every rank runs its own environments (on `cuda:<LOCAL_RANK>`, or on the CPU with the
-    gloo backend) and rsl-rl averages the gradients; only rank 0 writes logs and checkpoints.
+    gloo backend) and rsl-rl averages the gradients; only rank 0 writes logs and checkpoints. `total_iterations`
+    is each rank's (the ranks share the run's budget: `TrainConfig.rank_iterations`), and the curves' `env_steps`
+    count every rank's.
     """
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, curriculum: CurriculumConfig,

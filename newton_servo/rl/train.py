@@ -1,12 +1,16 @@
 """Training job: PPO (rsl-rl) on the servo environment under a curriculum, into a run directory.
 
-A run directory holds `config.json` (the resolved config, the git revision, the command), rsl-rl's
+A run directory holds `config.json` (the resolved config, the git revision, the command, the budget as trained:
+torchrun ranks, environments and iterations per rank, env-steps in all), rsl-rl's
 TensorBoard events plus every reward term, metric and curriculum value, `curves.csv` (one row per
 iteration), the checkpoints `model_<iteration>.pt` (atomic), and at the end the policy exported as
 `policy.onnx` and `policy.pt` (TorchScript).
 
 `train` is the training itself; `train_job` wraps it as a job: progress lines, SIGTERM stopping it cleanly, the
 outcome as a `TrainResult`. The main job's CLI and the study's runs both call `train_job`.
+
+Under torchrun the budget is the run's, shared by the ranks: each trains `TrainConfig.rank_iterations(world_size)`
+iterations of its own `env.num_envs` environments (`iterations_per_rank`: rounded up).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from newton_servo.config import to_dict
 from newton_servo.devices import dist_info
 from newton_servo.rl.export import export_policy
 from newton_servo.rl.runner import ServoRunner
-from newton_servo.rl.train_config import TrainConfig, load_run_config
+from newton_servo.rl.train_config import TrainConfig, load_run_config, run_world_size
 from newton_servo.runio import RunError, atomic_write_json, git_revision, latest_good_checkpoint, read_curves, run_lock
 from newton_servo.sim.env import ServoEnv
 
@@ -41,6 +45,13 @@ def seed_everything(seed: int) -> None:
 def rank_seed(seed: int, rank: int) -> int:
     """Each torchrun rank draws its own episodes: seed + 1000 rank."""
     return seed + 1000 * rank
+
+
+def budget_record(cfg: TrainConfig, world_size: int) -> dict:
+    """The budget as the ranks train it, for the run's config.json and checkpoints: the ranks, each one's
+    environments and iterations, and the env-steps of all ranks together (the budget, rounded up to whole iterations)."""
+    return {"world_size": world_size, "num_envs_per_rank": cfg.env.num_envs,
+            "iterations_per_rank": cfg.rank_iterations(world_size), "env_steps_total": cfg.env_steps_total(world_size)}
 
 
 def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1, quiet: bool = False,
@@ -63,6 +74,9 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
     if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
         saved = load_run_config(run_dir)
         cfg = dataclasses.replace(saved, env=dataclasses.replace(saved.env, device=cfg.env.device))
+        if run_world_size(run_dir) != world:  # the ranks share the budget: another number would change the run
+            raise RunError(f"{run_dir} trains over {run_world_size(run_dir)} torchrun ranks; resume it over as many, "
+                           f"not {world}")
     elif rank == 0 and ((run_dir / "config.json").exists() or list(run_dir.glob("model_*.pt"))):
         raise RunError(f"{run_dir} already holds a run; pass --resume to continue it or choose another --run-dir")
     runner = _make_runner(cfg, run_dir, print_every, quiet)
@@ -73,10 +87,11 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
         _restore(runner, run_dir, cfg.env.device)
     elif rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(), "world_size": world,
-                                                    "command": sys.argv, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
+        atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(),
+                                                    **budget_record(cfg, world), "command": sys.argv,
+                                                    "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     t0 = time.time()
-    if runner.current_learning_iteration < cfg.total_iterations:
+    if runner.current_learning_iteration < runner.total_iterations:
         runner.learn(init_at_random_ep_len=cfg.init_at_random_ep_len)
     runner.train_wall_s = time.time() - t0
     if rank == 0 and run_finished(runner):  # a run stopped early keeps its checkpoint, to be resumed, and no policy
@@ -91,15 +106,15 @@ def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quie
     seed_everything(seed)
     env = ServoEnv(dataclasses.replace(cfg.env, seed=seed))
     meta = {"train": to_dict(cfg), "obs": cfg.env.obs, "num_obs": env.num_obs, "num_critic_obs": env.num_critic_obs,
-            "world_size": world, "rank_seeds": [rank_seed(cfg.seed, r) for r in range(world)]}
+            **budget_record(cfg, world), "rank_seeds": [rank_seed(cfg.seed, r) for r in range(world)]}
     rsl_cfg = cfg.ppo.to_rsl_rl(cfg.save_interval)
     rsl_cfg["run_name"] = run_dir.name
     stdout = sys.stdout
     if quiet:
         sys.stdout = io.StringIO()  # rsl-rl prints its models on construction
     try:
-        return ServoRunner(env, rsl_cfg, str(run_dir), cfg.env.device, cfg.curriculum, cfg.total_iterations, meta,
-                           print_every=print_every)
+        return ServoRunner(env, rsl_cfg, str(run_dir), cfg.env.device, cfg.curriculum, cfg.rank_iterations(world),
+                           meta, print_every=print_every)
     finally:
         sys.stdout = stdout
 
@@ -142,9 +157,11 @@ def train_job(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int 
     """`train` as a job: a line saying what it trains, SIGTERM finishing the iteration, saving and stopping (a second
     one kills), under torchrun each rank's parameter fingerprint, and a line saying how it ended."""
     run_dir = pathlib.Path(run_dir)
+    world = dist_info()[0]
+    ranks = f" on each of {world} ranks" if world > 1 else ""
     print(f"[newton-servo] {cfg.curriculum.kind} curriculum, obs {cfg.env.obs}, {cfg.env.num_envs} envs on "
-          f"{cfg.env.device}, {cfg.total_iterations} iterations ({cfg.total_iterations * cfg.steps_per_iteration:,} "
-          f"env-steps) -> {run_dir}", flush=True)
+          f"{cfg.env.device}{ranks}, {cfg.rank_iterations(world)} iterations ({cfg.env_steps_total(world):,} "
+          f"env-steps{' in all' if world > 1 else ''}) -> {run_dir}", flush=True)
     with _stop_on_sigterm() as on_runner:
         runner = train(cfg, run_dir, resume=resume, print_every=print_every, quiet=True, on_runner=on_runner,
                        hooks=hooks)

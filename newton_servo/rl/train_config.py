@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from newton_servo.config import REPO_ROOT, ConfigError, EnvConfig, apply_overrides, from_dict, validate_env_config
 from newton_servo.devices import resolve_device
 from newton_servo.rl.curriculum import CurriculumConfig
-from newton_servo.runio import RunError, list_checkpoints
+from newton_servo.runio import RunError, list_checkpoints, read_json
 
 
 @dataclass(frozen=True)
@@ -35,8 +35,9 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     clip_param: float = 0.2
-    entropy_coef: float = 0.005
-    """Weight of the policy's entropy bonus (the recipe of results/recipe/; IsaacLab's quadcopter uses 0)."""
+    entropy_coef: float = 0.01
+    """Weight of the policy's entropy bonus (the recipe of results/recipe/, its second round; IsaacLab's quadcopter
+    uses 0)."""
     value_loss_coef: float = 1.0
     max_grad_norm: float = 1.0
     obs_normalization: bool = False
@@ -78,9 +79,10 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     budget_env_steps: int = 20_000_000
-    """Training budget in environment steps; the same for every curriculum (matched budgets)."""
+    """Training budget in environment steps, over all torchrun ranks together; the same for every curriculum
+    (matched budgets)."""
     iterations: int = 0
-    """If positive, the number of PPO iterations, overriding the budget."""
+    """If positive, the number of PPO iterations (of each torchrun rank), overriding the budget."""
     save_interval: int = 50
     """Iterations between checkpoints."""
     seed: int = 0
@@ -91,13 +93,35 @@ class TrainConfig:
 
     @property
     def steps_per_iteration(self) -> int:
+        """Env-steps of one PPO iteration of one process (torchrun rank): its `env.num_envs` x `num_steps_per_env`."""
         return self.env.num_envs * self.ppo.num_steps_per_env
+
+    def rank_iterations(self, world_size: int = 1) -> int:
+        """PPO iterations of each of `world_size` torchrun ranks: `iterations` where set, else the budget shared
+        by the ranks (`iterations_per_rank`)."""
+        if self.iterations > 0:
+            return self.iterations
+        return iterations_per_rank(self.budget_env_steps, self.env.num_envs, self.ppo.num_steps_per_env, world_size)
+
+    def env_steps_total(self, world_size: int = 1) -> int:
+        """Env-steps the `world_size` ranks train together."""
+        return self.rank_iterations(world_size) * self.steps_per_iteration * world_size
 
     @property
     def total_iterations(self) -> int:
-        if self.iterations > 0:
-            return self.iterations
-        return max(1, math.ceil(self.budget_env_steps / self.steps_per_iteration))
+        """PPO iterations of a run in one process (`rank_iterations(1)`)."""
+        return self.rank_iterations(1)
+
+
+def iterations_per_rank(budget_env_steps: int, num_envs_per_rank: int, num_steps_per_env: int,
+                        world_size: int = 1) -> int:
+    """PPO iterations each of `world_size` ranks trains for the ranks together to train `budget_env_steps`.
+
+    One iteration of all ranks is num_envs_per_rank x num_steps_per_env x world_size env-steps, so
+        iterations = max(1, ceil(budget / (num_envs_per_rank x num_steps_per_env x world_size))):
+    rounded up, the ranks train at least the budget and less than one iteration of all ranks more.
+    """
+    return max(1, math.ceil(budget_env_steps / (num_envs_per_rank * num_steps_per_env * world_size)))
 
 
 def make_train_config(device: str, num_envs: int, budget_env_steps: int, curriculum: str = "visual", obs: str = "full",
@@ -150,6 +174,11 @@ def load_run_config(run_dir) -> TrainConfig:
         raise RunError(f"{path} is not a readable run config ({exc})") from None
 
 
+def run_world_size(run_dir) -> int:
+    """The torchrun ranks the run in `run_dir` trains over (its config.json's `world_size`; 1 where not recorded)."""
+    return int(read_json(pathlib.Path(run_dir) / "config.json", "world_size") or 1)
+
+
 def run_done(run_dir) -> bool:
     """Trained to its total: the exported policy and a checkpoint of the last iteration (a run stopped early
     keeps checkpoints to resume from, but exports no policy)."""
@@ -157,7 +186,7 @@ def run_done(run_dir) -> bool:
     if not ((run_dir / "policy.onnx").is_file() and (run_dir / "curves.csv").is_file()):
         return False
     try:
-        total = load_run_config(run_dir).total_iterations
+        total = load_run_config(run_dir).rank_iterations(run_world_size(run_dir))
     except RunError:
         return False
     ckpts = list_checkpoints(run_dir)

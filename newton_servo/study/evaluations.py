@@ -20,6 +20,7 @@ from newton_servo.study.jobs import (
     StudyConfig,
     eval_path,
     eval_runs_and_seed,
+    legacy_runs_and_seed,
     log,
     run_dir,
 )
@@ -38,10 +39,13 @@ class EvalPart:
 
 
 def check_finished_evals(cfg: StudyConfig, jobs: list[EvalJob]) -> None:
-    """Every one of `jobs` already on disk was made with the study's episodes, runs and seed (else RunError)."""
+    """Every one of `jobs` already on disk was made with the study's episodes, runs and its own seed (else
+    RunError): learned seed k's from episode set k, a controller's from episode set 0, or the seeds of a study made
+    before the pairing (`jobs.LEGACY_EVAL_SEEDS`)."""
     for job in jobs:
         if eval_path(cfg, job).is_file():
-            check_eval_settings(cfg, eval_path(cfg, job), *eval_runs_and_seed(cfg, job.method.classical))
+            check_eval_settings(cfg, eval_path(cfg, job), *eval_runs_and_seed(cfg, job),
+                                legacy=legacy_runs_and_seed(cfg, job))
 
 
 def eval_done(cfg: StudyConfig, job: EvalJob) -> bool:
@@ -60,15 +64,18 @@ def saved_episodes(cfg: StudyConfig, job: EvalJob) -> int:
     return episodes
 
 
-def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int) -> None:
-    """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's."""
+def check_eval_settings(cfg: StudyConfig, path: pathlib.Path, want_runs: int, want_seed: int,
+                        legacy: tuple[int, int] | None = None) -> None:
+    """Refuse to reuse an evaluation made with another number of episodes, runs or seed than the study's; `legacy`
+    (runs, seed) is also accepted (the same evaluation in a study made before the pairing)."""
     ev = read_json(path, "config", "eval")
     try:
         have = {"episodes": ev["episodes"], "runs": ev["runs"], "seed": ev["seed"]}
     except (KeyError, TypeError):
         raise RunError(f"{path} is not an evaluation result; delete it to evaluate again") from None
     want = {"episodes": cfg.episodes, "runs": want_runs, "seed": want_seed}
-    if have != want:
+    old = {"episodes": cfg.episodes, "runs": legacy[0], "seed": legacy[1]} if legacy else want
+    if have not in (want, old):
         raise RunError(f"{path} was evaluated with {have}, but this study asks for {want}: use another --out, or "
                        f"the same --episodes and --seeds as before")
 
@@ -99,12 +106,17 @@ def run_evaluations(cfg: StudyConfig, jobs: list[EvalJob], quiet: bool = False,
     return EvalPart(time.time() - t0, len(todo), 0, len(stale))
 
 
+def eval_config(cfg: StudyConfig, job: EvalJob) -> EvalConfig:
+    """The protocol of one evaluation: the study's episodes, the job's runs and seed (its episode sets), condition."""
+    runs, seed = eval_runs_and_seed(cfg, job)
+    return EvalConfig(episodes=cfg.episodes, runs=runs, seed=seed, conditions=CONDITIONS[job.condition])
+
+
 def evaluate_job(cfg: StudyConfig, job: EvalJob, envs: dict) -> dict:
     """The result of one evaluation (as written to its file), in an environment of `envs` (one per observation
     variant, made on first use and reused)."""
     method = job.method
-    runs, seed = eval_runs_and_seed(cfg, method.classical)
-    ecfg = EvalConfig(episodes=cfg.episodes, runs=runs, seed=seed, conditions=CONDITIONS[job.condition])
+    ecfg = eval_config(cfg, job)
     env_cfg = EnvConfig(device=cfg.device, obs=method.obs)
     if method.classical:
         make = lambda env, k=method.controller: make_classical(k, env)  # noqa: E731

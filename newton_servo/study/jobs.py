@@ -11,7 +11,8 @@ most the job in progress; a killed training run resumes from its last checkpoint
                                                        controllers also under motion, noise, focal scale
 
 A learned method's runs are its training seeds (one evaluation run of `episodes` episodes each); a
-classical controller's runs are evaluation seeds (SPEC 4).
+classical controller's runs are evaluation seeds (SPEC 4). Run k of every method meets the same episode set k
+(EPISODE_SET_SEED), so that the methods compare run by run.
 """
 
 from __future__ import annotations
@@ -40,10 +41,16 @@ CONDITIONS: dict[str, ConditionsConfig] = {
     "focal1.2": ConditionsConfig(focal_scale=1.2),
 }
 FOCAL_CONDITIONS = ("focal0.8", "focal1.2")
-POLICY_EVAL_SEED = 1000
-CLASSICAL_EVAL_SEED = 2000
-"""Evaluation seeds, apart from training's (0-4) and from the classical gains' tuning episodes (reset seeds below
-100,003): an evaluation from seed s resets its run r with seed 100,003 (s + r)."""
+EPISODE_SET_SEED = 1000
+"""Episode set k of the study is evaluation seed EPISODE_SET_SEED + k, and run k of every method meets it: a learned
+method's training seed k, a classical controller's run k (`eval_runs_and_seed`), so that methods compare run by run on
+the same initial conditions. An evaluation from seed s resets its run r with seeds 100,003 (s + r) + chunk (below
+10^9 while s + r < 10,000): apart from the training seeds (0-4 in the study; the recipe search's are below 1000)
+and far from the classical gains' tuning episodes (newton_servo.control, reset seeds above 10^9)."""
+LEGACY_EVAL_SEEDS = (1000, 2000)
+"""The evaluation seeds of studies made before the pairing: every learned seed from 1000 (the same episodes for all),
+the classical runs from 2000. Their files are still accepted (so that an older study reports and resumes); their
+tests are then unpaired (`stats.paired_runs`)."""
 BESIDE_TRAINING = "classical controllers, during training"
 """The label of the evaluation part that runs while the training subprocesses do."""
 
@@ -66,7 +73,8 @@ class StudyConfig:
     overrides: tuple[tuple[str, object], ...] = ()
     """(dotted TrainConfig field, value) pairs every training run of the study is made with (a recipe)."""
     policy_runs: int = 1
-    """Evaluation runs of a learned policy (from POLICY_EVAL_SEED on); its spread over the study is its seeds'."""
+    """Evaluation runs of a learned policy (episode sets from EPISODE_SET_SEED + seed x policy_runs on); its spread over
+    the study is its seeds'."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,12 +113,12 @@ _RANDOM_START = {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.0}
 CANDIDATES: dict[str, dict] = {
     BASELINE: _OLD,  # the recipe of the committed study (results/, 2026-12-15): SPEC 5's PPO as IsaacLab's quadcopter
     "random_start": _RANDOM_START,
-    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},  # the recipe since 2026-12-16
+    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},  # the first round's winner
     "random_start_obs_norm": {**_RANDOM_START, "ppo.obs_normalization": True},
     "random_start_ramp40": {**_RANDOM_START, "curriculum.ramp_fraction": 0.4},
     "random_start_kl005": {**_RANDOM_START, "ppo.desired_kl": 0.005},
     # the second round, around the first round's winner
-    "random_start_entropy01": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.01},
+    "random_start_entropy01": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.01},  # the second's: the recipe
     "random_start_entropy_ramp40": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
                                     "curriculum.ramp_fraction": 0.4},
 }
@@ -141,6 +149,8 @@ class RecipeConfig:
     """Skip the search: validate this candidate on the held-out seeds."""
     search_only: bool = False
     """Stop after the search (its part of the grid can be searched on one machine, the rest on another)."""
+    baseline: bool = True
+    """Also train the baseline recipe on the held-out seeds, for comparison."""
 
     def __post_init__(self):
         unknown = [c for c in self.candidates + ((self.recipe,) if self.recipe else ()) if c not in CANDIDATES]
@@ -261,10 +271,27 @@ def eval_path(cfg: StudyConfig, job: EvalJob) -> pathlib.Path:
     return pathlib.Path(cfg.out) / "evals" / f"{job.agent}__{job.condition}.json"
 
 
-def eval_runs_and_seed(cfg: StudyConfig, classical: bool) -> tuple[int, int]:
-    """A classical controller is evaluated over `seeds` runs from seed CLASSICAL_EVAL_SEED; a policy over
-    `policy_runs` runs (one in the paper's study: its runs are its training seeds) from POLICY_EVAL_SEED."""
-    return (cfg.seeds, CLASSICAL_EVAL_SEED) if classical else (cfg.policy_runs, POLICY_EVAL_SEED)
+def eval_runs_and_seed(cfg: StudyConfig, job: EvalJob) -> tuple[int, int]:
+    """(runs, seed) of an evaluation: a classical controller over `seeds` runs from EPISODE_SET_SEED (run k meets
+    episode set k); the policy of a learned method's training seed k over `policy_runs` runs from EPISODE_SET_SEED +
+    k x policy_runs (with one run, the paper's study: episode set k, as classical run k; with several, a block of
+    its own, so that the seeds' evaluations share no episodes)."""
+    if job.method.classical:
+        return cfg.seeds, EPISODE_SET_SEED
+    return cfg.policy_runs, EPISODE_SET_SEED + job.seed * cfg.policy_runs
+
+
+def legacy_runs_and_seed(cfg: StudyConfig, job: EvalJob) -> tuple[int, int]:
+    """(runs, seed) of the same evaluation in a study made before the pairing (LEGACY_EVAL_SEEDS)."""
+    policy, classical = LEGACY_EVAL_SEEDS
+    return (cfg.seeds, classical) if job.method.classical else (cfg.policy_runs, policy)
+
+
+def episode_sets(runs: int, seed: int, classical: bool) -> list[tuple[int, ...]]:
+    """The evaluation seeds behind each per-run value of an evaluation made with `runs` from `seed`: one value per
+    run of a classical controller's (its runs are the study's), one value over all its runs of a learned policy's."""
+    sets = list(range(seed, seed + runs))
+    return [(s,) for s in sets] if classical else [tuple(sets)]
 
 
 def saved_seeds(cfg: StudyConfig, method: Method = DIRECT) -> int:

@@ -60,8 +60,8 @@ def search_parts(cfg: RecipeConfig) -> list[Part]:
 
 
 def heldout_parts(cfg: RecipeConfig, recipe: str) -> list[Part]:
-    """The chosen recipe on the held-out seeds, and the baseline on the same seeds (for comparison)."""
-    names = [recipe] + ([BASELINE] if recipe != BASELINE else [])
+    """The chosen recipe on the held-out seeds, and (unless `cfg.baseline` is off) the baseline on the same seeds."""
+    names = [recipe] + ([BASELINE] if recipe != BASELINE and cfg.baseline else [])
     return [_part(cfg, "heldout", c, cfg.heldout_seeds) for c in names]
 
 

@@ -13,6 +13,15 @@ from newton_servo.evaluation.settings import shared_settings
 from newton_servo.runio import atomic_write_json, read_json, short_revision
 from newton_servo.study.jobs import BESIDE_TRAINING, StudyConfig, eval_jobs, eval_path, run_dir, training_jobs
 
+RUN_RECORD = ("config.json", "curves.csv")
+"""What a study's report reads of each training run's folder, and all that git keeps of it (.gitignore): the run's
+config and git revision, and its curves; not its checkpoints, policies or TensorBoard events."""
+
+
+def run_recorded(path) -> bool:
+    """Whether the run folder `path` holds what the report reads of it (`RUN_RECORD`)."""
+    return all((pathlib.Path(path) / name).is_file() for name in RUN_RECORD)
+
 
 class Timing:
     """The timing record of the study (or sweep) in folder `out`: its training and evaluation parts."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import pathlib
 import platform
 import time
@@ -11,7 +12,14 @@ import numpy as np
 
 from newton_servo.config import GPU_NUM_ENVS, OBS_DIMS
 from newton_servo.runio import atomic_write_bytes, atomic_write_text, read_curves, short_revision
-from newton_servo.study.claims import INTRINSICS_METHODS, LEARNED, claims, convergence
+from newton_servo.study.claims import (
+    EQUIVALENCE_MARGIN_PCT,
+    INTRINSICS_METHODS,
+    LEARNED,
+    ClaimTest,
+    check_claims,
+    convergence,
+)
 from newton_servo.study.jobs import (
     ABLATION_METHODS,
     CLASSICAL,
@@ -27,6 +35,8 @@ from newton_servo.study.jobs import (
 from newton_servo.study.record import environments, eval_commits, machines, parts_table, run_commits, wall_clock
 from newton_servo.study.stats import (
     ALPHA,
+    MAX_RUNS,
+    POWER_TARGET,
     delta,
     delta_pct,
     md_cell,
@@ -185,8 +195,8 @@ def write_outputs(cfg: StudyConfig, timing: dict) -> dict:
         atomic_write_text(out / f"{name}.md", md + "\n")
         atomic_write_text(out / f"{name}.csv", csv_text)
     plot_curves(cfg, out / "training_curves.png")
-    verdicts = claims(cfg)
-    atomic_write_text(out / "REPORT.md", report_text(cfg, tables, verdicts, timing))
+    verdicts, tests = check_claims(cfg)
+    atomic_write_text(out / "REPORT.md", report_text(cfg, tables, verdicts, timing, tests))
     return {"tables": list(tables), "claims": verdicts}
 
 
@@ -195,7 +205,38 @@ def _section(title: str, name: str, tables: dict) -> list[str]:
             md_table(COLUMNS[name], PAPER[name]), ""]
 
 
-def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
+TESTS_NOTE = (
+    "Every test behind the claims above, at alpha = {alpha}: two methods' runs paired by episode set where run k of "
+    "each met the same initial conditions (a t-test on the per-run differences), else two samples (Welch); a change "
+    "dR or dSuccess is one sample (already paired by seed). Estimate: the first method's mean minus the second's (or "
+    "the mean change). Power: the chance the test passes at alpha if the true estimate and stds were the observed "
+    "ones, with the runs it had; for a difference test this follows from p itself (p = alpha gives about 50 %), so "
+    "read the last column: the runs per method (pairs, where paired) that {target:.0f} % power would need at the "
+    "observed estimate and stds, searched up to {max_runs}. 'n/a' where the test cannot pass at the observed "
+    "estimate however many runs (a difference of zero, an equivalence estimate outside its margin, a 'beyond' one "
+    "inside it) or there is no spread; '>{max_runs}' where {max_runs} are not enough.")
+
+
+def claim_tests_table(tests: list[ClaimTest]) -> str:
+    """One row per test: its claim (on the first of its rows), comparison, test, runs, estimate, p, power and the
+    runs POWER_TARGET needs."""
+    rows, last = [], None
+    for t in tests:
+        r = t.result
+        power = r.power()
+        rows.append([t.claim if t.claim != last else "", t.comparison, r.describe(), r.runs,
+                     _text(r.estimate, "{:+.4g}"), _text(r.p, "{:.3g}"), _text(100 * power, "{:.0f} %"),
+                     r.runs_text()])
+        last = t.claim
+    return md_table(["claim", "comparison", "test", "runs", "estimate", "p", "power",
+                     f"runs for {100 * POWER_TARGET:.0f} % power"], rows)
+
+
+def _text(x: float, fmt: str) -> str:
+    return "n/a" if math.isnan(x) else fmt.format(x)
+
+
+def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict, tests: list[ClaimTest] | None = None) -> str:
     train_env, eval_env, shared = environments(cfg)
     lines = [
         "# Reproduction of 'Learning to Fly' on newton-servo",
@@ -216,13 +257,19 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
         f"- Wall-clock: {wall_clock(timing)}; the parts are listed at the end.",
         "- Convergence (SPEC 5 asks for the smallest budget at which Direct PPO converges; this study ran one "
         "budget): " + convergence(cfg) + ".",
-        "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds). Each claim is "
-        "'holds' (the runs show it), 'contradicted' (they show the opposite) or 'not shown' (neither), at alpha = "
-        f"{ALPHA}: 'comparable' means Welch's t-test over runs finds no difference (contradicted by one); 'better' / "
-        "'less' means Welch's test finds a difference in that direction (contradicted by one the other way); "
-        "'barely matters' / 'little effect' means two one-sided t-tests (TOST) show the change within the stated "
-        "margin (contradicted where a one-sided t-test shows it beyond). With "
-        f"{cfg.seeds} runs per method the tests have little power: read 'comparable' as 'not shown different'.",
+        "- Statistics: mean +- std over runs (learned: training seeds; classical: evaluation seeds; run k of every "
+        "method meets the same episode set k where the study was evaluated so). Each claim is 'holds' (the runs show "
+        "it), 'contradicted' (they show the opposite) or 'not shown' (neither), at alpha = "
+        f"{ALPHA}, with margins fixed before the data: 'comparable' means two one-sided t-tests (TOST) show each "
+        f"curriculum's static reward within {EQUIVALENCE_MARGIN_PCT:g} % of Direct's mean (contradicted where a "
+        "one-sided t-test shows one beyond); 'not needed' means a one-sided non-inferiority test shows No Depth not "
+        f"worse than Full by more than {EQUIVALENCE_MARGIN_PCT:g} % (contradicted where it shows it worse by more); "
+        "'better' / 'less' means a two-sided t-test finds a difference in that direction (contradicted by one the "
+        "other way); 'barely matters' / 'little effect' means TOST shows the change within the stated margin "
+        "(contradicted where a one-sided t-test shows it beyond). Two methods' runs are compared pairwise where they "
+        "met the same episode sets, else by Welch's two-sample t-test. With "
+        f"{cfg.seeds} runs per method the tests have little power; the last section lists every test with its "
+        "power and the runs 80 % power would need.",
         "- " + METRICS_NOTE,
         "- The paper's numbers (SPEC 8) are shown under each table for comparison, not as targets: its own tables "
         "disagree with each other in places.",
@@ -241,5 +288,10 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict) -> str:
     lines += [f"| {md_cell(c)} | {md_cell(v)} | {md_cell(e)} |" for c, v, e in verdicts]
     lines += ["", "## Per-seed static results (reward / success / survival)", "",
               f"A mean +- std over {cfg.seeds} seeds hides a seed that failed to learn; here is each one.", "",
-              per_seed_table(cfg), "", "## Parts of the study", "", parts_table(timing), ""]
+              per_seed_table(cfg), ""]
+    if tests is not None:
+        lines += ["## Every test behind the claims", "",
+                  TESTS_NOTE.format(alpha=ALPHA, target=100 * POWER_TARGET, max_runs=MAX_RUNS), "",
+                  claim_tests_table(tests), ""]
+    lines += ["## Parts of the study", "", parts_table(timing), ""]
     return "\n".join(lines)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from newton_servo.rl.train_config import load_run_config, run_done
+from newton_servo.rl.train_config import load_run_config
 from newton_servo.runio import RunError
 from newton_servo.study.driver import Left, Part, check_finished_work, drive
 from newton_servo.study.evaluations import saved_episodes
@@ -23,7 +23,7 @@ from newton_servo.study.jobs import (
     saved_seeds,
     training_jobs,
 )
-from newton_servo.study.record import read_timing
+from newton_servo.study.record import RUN_RECORD, read_timing, run_recorded
 from newton_servo.study.report import write_outputs
 
 
@@ -57,13 +57,15 @@ def run_study(cfg: StudyConfig, quiet: bool = False) -> StudyResult:
 
 def report_only(cfg: StudyConfig) -> StudyResult:
     """Rewrite the tables, figure and report of a finished study from its files, training and evaluating nothing (no
-    GPU needed): for a study made on another machine, or after a change to the report's code."""
+    GPU needed): for a study made on another machine, after a change to the report's code, or in a fresh clone,
+    which has what git keeps of the study (each run's config.json and curves.csv, the evaluations, timing.json) but
+    no checkpoints."""
     check_finished_work([study_part(cfg)])
-    runs = sum(not run_done(run_dir(cfg, r)) for r in training_jobs(cfg))
+    runs = sum(not run_recorded(run_dir(cfg, r)) for r in training_jobs(cfg))
     evals = sum(not eval_path(cfg, job).is_file() for job in eval_jobs(cfg))
     if runs or evals:
         raise RunError(f"{cfg.out} is not a finished study ({runs} training runs and {evals} evaluations missing; the "
-                       "figure needs each run's curves.csv): run reproduce.py without --report-only")
+                       f"report needs each run's {' and '.join(RUN_RECORD)}): run reproduce.py without --report-only")
     return _outputs(cfg)
 
 

@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import pathlib
 import time
 
 import numpy as np
 
-from newton_servo.rl.train_config import PPOConfig, load_run_config
+from newton_servo.rl.train_config import PPOConfig, iterations_per_rank, load_run_config
 from newton_servo.runio import RunError, atomic_write_text, short_revision
 from newton_servo.study.driver import Left, Part, check_finished_work, drive
 from newton_servo.study.evaluations import saved_episodes
@@ -125,8 +124,8 @@ def converged_budget(rewards: dict[int, np.ndarray]) -> tuple[int | None, dict[i
 
 
 def iterations(cfg: SweepConfig, budget: int) -> int:
-    """PPO iterations of a run with `budget` env-steps."""
-    return math.ceil(budget / (cfg.num_envs * PPOConfig().num_steps_per_env))
+    """PPO iterations of a run with `budget` env-steps (in one process, as the sweep trains)."""
+    return iterations_per_rank(budget, cfg.num_envs, PPOConfig().num_steps_per_env)
 
 
 def sweep_table(cfg: SweepConfig) -> tuple[str, str, int | None, list]:
