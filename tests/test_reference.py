@@ -37,7 +37,7 @@ def test_tuners_give_their_recorded_numbers():
     assert gradient() == NUMBERS["gradient"], GRADIENT
 
 
-@pytest.mark.parametrize("out", ["results", "results/cpu_study"])
+@pytest.mark.parametrize("out", ["results/study_2026-12-15", "results/cpu_study"])
 def test_committed_study_tables_rerender_from_its_evaluations(repo_root, out):
     from newton_servo.study.jobs import StudyConfig
     from newton_servo.study.report import build_tables

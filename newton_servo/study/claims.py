@@ -4,8 +4,8 @@ Rules (ALPHA = 0.05, runs as in `study.stats`); each verdict is 'holds', 'contra
 opposite) or 'not shown' (neither). Two methods' runs are compared pairwise where run k of each met episode set k
 (`stats.paired_runs`: a paired t-test on the per-run differences), else as two samples (Welch); margins are fixed
 here, before the data:
-    comparable      every curriculum's static reward is shown within +-EQUIVALENCE_MARGIN_PCT % of Direct's mean of
-                    Direct's own by TOST (p < ALPHA); contradicted where one is shown beyond it (one-sided, p < ALPHA)
+    comparable      every curriculum's mean static reward is shown within +-EQUIVALENCE_MARGIN_PCT % of Direct's mean
+                    of Direct's by TOST (p < ALPHA); contradicted where one is shown beyond it (one-sided, p < ALPHA)
     not needed      No Depth's reward is shown not worse than Full's by more than EQUIVALENCE_MARGIN_PCT % of Full's
                     mean (non-inferiority, one-sided p < ALPHA); contradicted where it is shown worse by more
     better / less   a difference in that direction (two-sided p < ALPHA); contradicted by one the other way

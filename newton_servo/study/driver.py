@@ -155,7 +155,7 @@ def train_one(cfg: StudyConfig, run: RunId, quiet: bool, device: str | None = No
             with contextlib.redirect_stdout(f):
                 code = 0 if train_job(train_cfg, path, resume=resume, print_every=25).finished else EXIT_PARTIAL
         else:
-            code = _train_in_worker(train_cfg, path, resume, f, procs)
+            code = _train_in_worker(train_cfg, path, resume, f, procs, worker_threads(train_cfg.env.device, cfg.jobs))
     stopped = code == EXIT_PARTIAL or (code == -signal.SIGTERM and deadline.stop.is_set())  # before its handler
     if code != 0 and not stopped:
         raise RuntimeError(f"training {path.name} failed (exit {code}); see {log_path}")
@@ -170,11 +170,26 @@ def train_one(cfg: StudyConfig, run: RunId, quiet: bool, device: str | None = No
     return wall
 
 
-def _train_in_worker(train_cfg: TrainConfig, path, resume: bool, out, procs: set | None) -> int:
-    """Train in a worker subprocess of its own session (only the study signals it); its exit status."""
+def worker_threads(device: str, jobs: int) -> int | None:
+    """CPU threads of each of `jobs` worker processes training on `device`: the cores shared out on a CPU (at least
+    one each), None (the libraries' default) on a GPU or where OMP_NUM_THREADS is set. Without the limit every
+    worker's OpenMP pool takes every core and they thrash: two 1,024-environment runs on 2 cores fell from about
+    58,000 to 2,600 env-steps/s each."""
+    if not device.startswith("cpu") or "OMP_NUM_THREADS" in os.environ:
+        return None
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+def _train_in_worker(train_cfg: TrainConfig, path, resume: bool, out, procs: set | None,
+                     threads: int | None = None) -> int:
+    """Train in a worker subprocess of its own session (only the study signals it), with `threads` CPU threads
+    (`worker_threads`); its exit status."""
     cmd = [sys.executable, "-m", "newton_servo.study.worker", str(path)] + (["--resume"] if resume else [])
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if threads is not None:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True, text=True)
+                            env=env, start_new_session=True, text=True)
     if procs is not None:
         procs.add(proc)
     try:

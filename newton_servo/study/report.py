@@ -20,6 +20,7 @@ from newton_servo.study.claims import (
     check_claims,
     convergence,
 )
+from newton_servo.study.compare import changes_section
 from newton_servo.study.jobs import (
     ABLATION_METHODS,
     CLASSICAL,
@@ -286,7 +287,8 @@ def report_text(cfg: StudyConfig, tables: dict, verdicts, timing: dict, tests: l
     lines += _section("5. Camera intrinsics (focal length x0.8, x1.2)", "table5_intrinsics", tables)
     lines += ["## The paper's claims, checked in our runs", "", "| claim | verdict | numbers |", "|---|---|---|"]
     lines += [f"| {md_cell(c)} | {md_cell(v)} | {md_cell(e)} |" for c, v, e in verdicts]
-    lines += ["", "## Per-seed static results (reward / success / survival)", "",
+    lines += ["", *changes_section(cfg.out, verdicts)]
+    lines += ["## Per-seed static results (reward / success / survival)", "",
               f"A mean +- std over {cfg.seeds} seeds hides a seed that failed to learn; here is each one.", "",
               per_seed_table(cfg), ""]
     if tests is not None:
