@@ -35,9 +35,9 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     clip_param: float = 0.2
-    entropy_coef: float = 0.01
-    """Weight of the policy's entropy bonus (the recipe of results/recipe/, its second round; IsaacLab's quadcopter
-    uses 0)."""
+    entropy_coef: float = 0.005
+    """Weight of the policy's entropy bonus (the recipe of results/recipe/: the first round's winner, which the
+    second round's did not beat on its held-out seeds; IsaacLab's quadcopter uses 0)."""
     value_loss_coef: float = 1.0
     max_grad_norm: float = 1.0
     obs_normalization: bool = False

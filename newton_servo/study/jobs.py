@@ -113,12 +113,12 @@ _RANDOM_START = {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.0}
 CANDIDATES: dict[str, dict] = {
     BASELINE: _OLD,  # the recipe of the committed study (results/, 2026-12-15): SPEC 5's PPO as IsaacLab's quadcopter
     "random_start": _RANDOM_START,
-    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},  # the first round's winner
+    "random_start_entropy": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005},  # the recipe (round 1)
     "random_start_obs_norm": {**_RANDOM_START, "ppo.obs_normalization": True},
     "random_start_ramp40": {**_RANDOM_START, "curriculum.ramp_fraction": 0.4},
     "random_start_kl005": {**_RANDOM_START, "ppo.desired_kl": 0.005},
     # the second round, around the first round's winner
-    "random_start_entropy01": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.01},  # the second's: the recipe
+    "random_start_entropy01": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.01},  # round 2's pick
     "random_start_entropy_ramp40": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
                                     "curriculum.ramp_fraction": 0.4},
 }
