@@ -91,11 +91,17 @@ class SimConfig:
 class SceneConfig:
     """Which USD file and which prims in it are the drone, its camera and the target."""
 
-    usd_path: str = str(DEFAULT_SCENE)
-    """The scene file (see `newton_servo.sim.scene.author_scene`)."""
+    usd_path: str = str(DEFAULT_SCENE.relative_to(REPO_ROOT))
+    """The scene file (see `newton_servo.sim.scene.author_scene`); a relative path is of the repository root, so a
+    saved config names the default scene the same way in every checkout."""
     drone_prim: str = "/World/Drone"
     camera_prim: str = "/World/Drone/Camera"
     target_prim: str = "/World/Target"
+
+    @property
+    def path(self) -> pathlib.Path:
+        """`usd_path` as an absolute path (a relative one taken from the repository root)."""
+        return REPO_ROOT / self.usd_path
 
 
 @dataclass(frozen=True)

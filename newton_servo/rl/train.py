@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from newton_servo.config import to_dict
+from newton_servo.config import REPO_ROOT, to_dict
 from newton_servo.devices import dist_info
 from newton_servo.rl.export import export_policy
 from newton_servo.rl.runner import ServoRunner
@@ -88,7 +88,7 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
     elif rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(run_dir / "config.json", {"train": to_dict(cfg), "git": git_revision(),
-                                                    **budget_record(cfg, world), "command": sys.argv,
+                                                    **budget_record(cfg, world), "command": command_line(),
                                                     "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     t0 = time.time()
     if runner.current_learning_iteration < runner.total_iterations:
@@ -117,6 +117,15 @@ def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quie
                            meta, print_every=print_every)
     finally:
         sys.stdout = stdout
+
+
+def command_line() -> list[str]:
+    """This process's command line as a run records it: a script of this checkout named from the repository root,
+    so that the record reads the same in every checkout."""
+    argv = list(sys.argv)
+    if argv and pathlib.Path(argv[0]).is_absolute() and pathlib.Path(argv[0]).is_relative_to(REPO_ROOT):
+        argv[0] = str(pathlib.Path(argv[0]).relative_to(REPO_ROOT))
+    return argv
 
 
 def _restore(runner: ServoRunner, run_dir: pathlib.Path, device: str) -> None:

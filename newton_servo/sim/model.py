@@ -77,12 +77,13 @@ def _body_index(path_body_map: dict, prim_path: str, what: str, scene_path: str)
 def build_servo_model(cfg: EnvConfig, num_worlds: int | None = None, requires_grad: bool = False) -> ServoModel:
     """Load the scene of `cfg.scene` into Newton and replicate it into `num_worlds` worlds."""
     scene_cfg = cfg.scene
-    if scene_cfg.usd_path == str(DEFAULT_SCENE):
-        ensure_default_scene(scene_cfg.usd_path)
-    info = read_scene(scene_cfg.usd_path, scene_cfg.drone_prim, scene_cfg.camera_prim, scene_cfg.target_prim)
+    usd_path = str(scene_cfg.path)
+    if scene_cfg.path == DEFAULT_SCENE:
+        ensure_default_scene(usd_path)
+    info = read_scene(usd_path, scene_cfg.drone_prim, scene_cfg.camera_prim, scene_cfg.target_prim)
     num_worlds = cfg.num_envs if num_worlds is None else num_worlds
     proto = newton.ModelBuilder()
-    result = proto.add_usd(open_stage(scene_cfg.usd_path))
+    result = proto.add_usd(open_stage(usd_path))
     drone, target = _vehicle_and_target(proto, result["path_body_map"], cfg)
     mass = float(proto.body_mass[drone])
     inertia = np.array(proto.body_inertia[drone], dtype=np.float64).reshape(3, 3)
