@@ -233,9 +233,7 @@ class Inference:
     def reachable(self) -> bool:
         """Whether the test passes with enough runs if the true estimate were the observed one (not for a
         difference of zero, or an estimate on the wrong side of its margin)."""
-        d, m = self.estimate, self.margin
-        return {"difference": d != 0.0, "equivalence": abs(d) < m, "beyond": abs(d) > m,
-                "noninferiority": d > -m, "inferiority": d < -m}[self.kind]
+        return in_h1(self.kind, self.estimate, self.margin, same=self.estimate == 0.0)
 
     def power(self, n=None):
         """Power at ALPHA if the true estimate and stds were the observed ones (NaN where not `testable`), at the
@@ -280,6 +278,12 @@ class Inference:
         return KINDS[self.kind].format(m=f"{self.margin:.3g}") + f", {self.design}"
 
 
+def in_h1(kind: str, d: float, m: float, same: bool) -> bool:
+    """Whether an estimate `d` lies in test `kind`'s alternative (KINDS) with margin `m`; `same`: it is no difference."""
+    return {"difference": not same, "equivalence": abs(d) < m, "beyond": abs(d) > m, "noninferiority": d > -m,
+            "inferiority": d < -m}[kind]
+
+
 def infer(kind: str, a, b=None, margin: float = math.nan, paired: bool = False) -> Inference:
     """The test `kind` (KINDS) of the mean of `a` (`b` None), of mean(a) - mean(b) (two samples, Welch), or with
     `paired` of the mean of a - b run by run (a run non-finite on either side dropped). Non-finite runs are dropped;
@@ -305,9 +309,7 @@ def infer(kind: str, a, b=None, margin: float = math.nan, paired: bool = False) 
     m = margin
     if all(np.isclose(s, 0.0) for s in spread.sd):
         same = np.isclose(samples[0].mean(), samples[1].mean()) if len(samples) == 2 else np.isclose(d, 0.0)
-        h1 = {"difference": not same, "equivalence": abs(d) < m, "beyond": abs(d) > m, "noninferiority": d > -m,
-              "inferiority": d < -m}[kind]
-        return Inference(kind, d, m, spread, 0.0 if h1 else 1.0, paired)
+        return Inference(kind, d, m, spread, 0.0 if in_h1(kind, d, m, same) else 1.0, paired)
     se, df = spread.se_df()
     t = stats.t
     p = {"difference": lambda: 2 * t.sf(abs(d) / se, df),
