@@ -12,7 +12,8 @@ from newton_servo.config.presets import with_realism
 from newton_servo.control.agents import PolicyAgent, load_gains, make_classical
 from newton_servo.control.controllers import CONTROLLERS
 from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
-from newton_servo.runio import RunError, atomic_write_json, list_checkpoints
+from newton_servo.rl.selection import run_policy
+from newton_servo.runio import RunError, atomic_write_json
 
 
 def make_conditions(motion: str = "static", perturb: str = "none", level: float = 0.2,
@@ -32,13 +33,14 @@ def make_conditions(motion: str = "static", perturb: str = "none", level: float 
 
 
 def resolve_checkpoint(text: str) -> pathlib.Path:
-    """A checkpoint file, or the newest checkpoint of a run directory (RunError for neither)."""
+    """A checkpoint file, or the policy of a run directory (`run_policy`: its selected or newest checkpoint;
+    RunError for neither)."""
     path = pathlib.Path(text)
     if path.is_dir():
-        found = list_checkpoints(path)
-        if not found:
+        found = run_policy(path)
+        if found is None:
             raise RunError(f"{path} holds no checkpoint (model_<iteration>.pt)")
-        return found[0][1]
+        return found
     if not path.exists():
         raise RunError(f"--policy: no such checkpoint or controller: {text} (use a checkpoint, "
                        f"{' or '.join(CONTROLLERS)})")
@@ -91,10 +93,10 @@ def agent_setup(policy: str, device: str, obs: str | None = None, gains: str | N
 
 
 def evaluate_trained_run(run_dir, env_cfg: EnvConfig, label: str, episodes: int, runs: int) -> dict:
-    """The hard static evaluation of a run's newest checkpoint, as `train.py` does after training; written to
+    """The hard static evaluation of a run's policy (`run_policy`), as `train.py` does after training; written to
     `eval_hard_static.json` in the run."""
     run_dir = pathlib.Path(run_dir)
-    checkpoint = list_checkpoints(run_dir)[0][1]
+    checkpoint = run_policy(run_dir)
     agent = PolicyAgent(checkpoint, env_cfg.device)
     ecfg = EvalConfig(episodes=episodes, runs=runs)
     print(f"[newton-servo] evaluating {checkpoint.name} on the hard static setting "

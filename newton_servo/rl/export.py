@@ -16,15 +16,25 @@ import zipfile
 import onnx
 import torch
 
-from newton_servo.runio import atomic_write_bytes
+from newton_servo.runio import atomic_write_bytes, load_checkpoint
 
 ONNX_OPSET = 18
 """rsl-rl's opset (`OnPolicyRunner.export_policy_to_onnx`)."""
 
 
-def export_policy(runner, run_dir) -> None:
-    """Final policy of `runner` as `policy.onnx` and `policy.pt` (TorchScript) in `run_dir`."""
-    export_actor(runner.alg.get_policy(), run_dir)
+def export_policy(runner, run_dir, checkpoint=None) -> None:
+    """The policy of `runner` as `policy.onnx` and `policy.pt` (TorchScript) in `run_dir`: its final one, or the
+    actor of `checkpoint` (a selected policy, `newton_servo.rl.selection`) in the same model."""
+    actor = runner.alg.get_policy()
+    if checkpoint is None:
+        export_actor(actor, run_dir)
+        return
+    final = {k: v.clone() for k, v in actor.state_dict().items()}
+    actor.load_state_dict(load_checkpoint(checkpoint, map_location=runner.device)["actor_state_dict"])
+    try:
+        export_actor(actor, run_dir)
+    finally:
+        actor.load_state_dict(final)  # the runner keeps its final policy
 
 
 def export_actor(actor, run_dir) -> None:

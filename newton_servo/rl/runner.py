@@ -62,14 +62,17 @@ class ServoRunner(OnPolicyRunner):
         if cuda:
             torch.cuda.set_device(self.gpu_local_rank)
 
-    def save(self, path: str, infos: dict | None = None) -> None:
-        """Atomic save (write, then rename), with the curriculum progress and the run's config; rank 0 only."""
+    def save(self, path: str, infos: dict | None = None, selection: dict | None = None) -> None:
+        """Atomic save (write, then rename), with the curriculum progress and the run's config (and, for a selected
+        policy, why it was selected: `newton_servo.rl.selection`); rank 0 only."""
         if self.gpu_global_rank != 0:
             return
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
-        saved["infos"] = {"newton_servo": {**self.meta, "curriculum_progress": self.progress(self.current_learning_iteration)},
-                          **(infos or {})}
+        ours = {**self.meta, "curriculum_progress": self.progress(self.current_learning_iteration)}
+        if selection is not None:
+            ours["selection"] = selection
+        saved["infos"] = {"newton_servo": ours, **(infos or {})}
         atomic_torch_save(saved, path)
         write_curves(os.path.dirname(path), self.history)
 

@@ -34,6 +34,7 @@ from newton_servo.devices import dist_info
 from newton_servo.rl.export import export_policy
 from newton_servo.rl.resources import check_run_fits
 from newton_servo.rl.runner import ServoRunner
+from newton_servo.rl.selection import BEST, BestPolicy, run_policy
 from newton_servo.rl.train_config import TrainConfig, load_run_config, recorded_config, run_world_size
 from newton_servo.runio import RunError, atomic_write_json, git_revision, latest_good_checkpoint, read_curves, run_lock
 from newton_servo.sim.env import ServoEnv
@@ -96,13 +97,29 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
         atomic_write_json(run_dir / "config.json", {"train": to_dict(recorded_config(cfg, run_dir)), "git": git_revision(),
                                                     **budget_record(cfg, world), "command": command_line(),
                                                     "created": time.strftime("%Y-%m-%d %H:%M:%S")})
+    best = _best_policy(cfg, run_dir, runner, resume, rank)
     t0 = time.time()
     if runner.current_learning_iteration < runner.total_iterations:
         runner.learn(init_at_random_ep_len=cfg.init_at_random_ep_len)
     runner.train_wall_s = time.time() - t0
     if rank == 0 and run_finished(runner):  # a run stopped early keeps its checkpoint, to be resumed, and no policy
-        export_policy(runner, run_dir)
+        export_policy(runner, run_dir, run_policy(run_dir) if best is not None else None)
     return runner
+
+
+def _best_policy(cfg: TrainConfig, run_dir: pathlib.Path, runner: ServoRunner, resume: bool,
+                 rank: int) -> BestPolicy | None:
+    """Under `policy_selection = 'best'`, the hook that keeps the run's best policy (restored on resuming; a fresh
+    run has none yet), added to the runner's iteration hooks."""
+    if cfg.policy_selection != "best":
+        return None
+    best = BestPolicy(run_dir, cfg.selection_window)
+    if rank == 0 and resume:
+        best.restore(runner.current_learning_iteration)
+    elif rank == 0:
+        (run_dir / BEST).unlink(missing_ok=True)
+    runner.iteration_hooks.append(best)
+    return best
 
 
 def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quiet: bool) -> ServoRunner:

@@ -16,6 +16,7 @@ from newton_servo.config import REPO_ROOT, ConfigError, EnvConfig, apply_overrid
 from newton_servo.config.presets import preset_overrides
 from newton_servo.devices import resolve_device
 from newton_servo.rl.curriculum import CurriculumConfig
+from newton_servo.rl.selection import SELECTIONS
 from newton_servo.runio import RunError, list_checkpoints, read_json
 
 
@@ -103,6 +104,17 @@ class TrainConfig:
     """Start training with every environment at a random point of its episode (uniform in [0, max length)), as
     IsaacLab does, so that the environments do not all time out, and reset, at the same step (the recipe of
     results/recipe/)."""
+    policy_selection: str = "last"
+    """The policy a run hands on (evaluations, `policy.onnx`): 'last' (the final iteration's) or 'best' (the best on
+    the curriculum's hard end by the training curves alone, `newton_servo.rl.selection`)."""
+    selection_window: int = 10
+    """Iterations whose mean episode reward scores a policy under `policy_selection = 'best'`."""
+
+    def __post_init__(self):
+        if self.policy_selection not in SELECTIONS:
+            raise ValueError(f"policy_selection must be one of {', '.join(SELECTIONS)}, got {self.policy_selection!r}")
+        if self.selection_window < 1:
+            raise ValueError(f"selection_window must be >= 1 iteration, got {self.selection_window}")
 
     @property
     def steps_per_iteration(self) -> int:

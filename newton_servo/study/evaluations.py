@@ -11,7 +11,8 @@ from newton_servo.config import EnvConfig, TaskParams
 from newton_servo.control.agents import PolicyAgent, make_classical
 from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 from newton_servo.evaluation.settings import current_settings, differences, saved_settings
-from newton_servo.runio import RunError, atomic_write_json, git_revision, list_checkpoints, read_json
+from newton_servo.rl.selection import run_policy
+from newton_servo.runio import RunError, atomic_write_json, git_revision, read_json
 from newton_servo.sim.env import ServoEnv
 from newton_servo.study.jobs import (
     CONDITIONS,
@@ -121,7 +122,7 @@ def evaluate_job(cfg: StudyConfig, job: EvalJob, envs: dict) -> dict:
     if method.classical:
         make = lambda env, k=method.controller: make_classical(k, env)  # noqa: E731
     else:
-        policy = PolicyAgent(list_checkpoints(run_dir(cfg, method.run(job.seed)))[0][1], cfg.device)
+        policy = PolicyAgent(run_policy(run_dir(cfg, method.run(job.seed))), cfg.device)
         make = lambda env, p=policy: p  # noqa: E731
     if method.obs not in envs:  # of the evaluation's batch size (evaluate_agent sets its task and conditions)
         batch = min(ecfg.episodes, ecfg.max_envs)

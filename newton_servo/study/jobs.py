@@ -125,6 +125,11 @@ CANDIDATES: dict[str, dict] = {
                                       "ppo.entropy_anneal_fraction": 0.3},  # round 3's candidate: no bonus at the end
     "random_start_entropy_ramp40": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
                                     "curriculum.ramp_fraction": 0.4},
+    # the fifth round: the same training, the policy chosen on the hard end by the training curves (rl.selection)
+    "random_start_entropy_best": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
+                                  "policy_selection": "best"},
+    "random_start_entropy_anneal30_best": {"init_at_random_ep_len": True, "ppo.entropy_coef": 0.005,
+                                           "ppo.entropy_anneal_fraction": 0.3, "policy_selection": "best"},
 }
 """The stated grid: the TrainConfig fields each candidate recipe sets (every field the grid moves, so that a
 candidate does not depend on the defaults), the same for every curriculum."""

@@ -24,7 +24,8 @@ from newton_servo.evaluation.gains import tune
 from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 from newton_servo.evaluation.settings import shared_settings
 from newton_servo.rl.train_config import load_run_config
-from newton_servo.runio import RunError, atomic_write_json, git_revision, list_checkpoints, read_json
+from newton_servo.rl.selection import run_policy
+from newton_servo.runio import RunError, atomic_write_json, git_revision, read_json
 from newton_servo.sim.env import ServoEnv
 from newton_servo.sim.scene import ensure_default_scene
 from newton_servo.sim.scene_edit import scene_parameters
@@ -187,7 +188,7 @@ def evaluate(cfg: RealismConfig, job: RealismEval, env: ServoEnv, policies: dict
         key = (job.agent.variant, job.seed)
         if key not in policies:
             run = run_dir(train_study(cfg, job.agent.variant), VISUAL.run(job.seed))
-            policies[key] = PolicyAgent(list_checkpoints(run)[0][1], cfg.device)
+            policies[key] = PolicyAgent(run_policy(run), cfg.device)
         make = lambda e, p=policies[key]: p  # noqa: E731
     res = evaluate_agent(make, condition_env(cfg, cond), ecfg, label=job.name, progress=False, env=env)
     res.update(condition=job.condition, agent=job.agent.key, realism=dataclasses.asdict(cond), git=git_revision())
