@@ -110,7 +110,7 @@ def finalize_cues(
     n = int(m[0] + 0.5)
     pixel_count[env] = n
     if n >= min_visible_px:
-        k = intrinsics[0]
+        k = intrinsics[env]
         inv_n = 1.0 / m[0]
         cue[env] = wp.vec4(
             (m[1] * inv_n - k[2]) / float(width), (m[2] * inv_n - k[3]) / float(height), m[3] * inv_n / depth_range_m, 1.0

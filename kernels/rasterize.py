@@ -41,6 +41,8 @@ class CamPrim:
     ex: wp.vec3
     ey: wp.vec3
     ez: wp.vec3
+    size: wp.vec3  # radius / half extents as this environment draws it (the target's randomised size)
+    color: wp.uint32  # packed RGBA as this environment draws it (the target's randomised colour)
 
 
 @wp.func
@@ -174,7 +176,11 @@ def project_primitives(
     prim_body: wp.array[wp.int32],
     prim_xform: wp.array[wp.transform],
     prim_size: wp.array[wp.vec3],
+    prim_color: wp.array[wp.uint32],
     prim_candidate: wp.array[wp.int32],
+    prim_target: wp.array[wp.int32],
+    target_scale: wp.array[wp.float32],
+    target_color: wp.array[wp.uint32],
     env_mask: wp.array[wp.int32],
     near_clip: float,
     roi_full: int,
@@ -186,12 +192,13 @@ def project_primitives(
     prim_bounds: wp.array2d[wp.vec4i],
 ):
     """One thread per environment: each primitive's pose in the camera frame and its pixel bounds
-    within the ROI, which is the union of the target-coloured primitives' bounds (empty if none)."""
+    within the ROI, which is the union of the target-coloured primitives' bounds (empty if none). The target's
+    primitives (`prim_target`) take this environment's size factor and colour (`target_scale`, `target_color`)."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    k = intrinsics[0]
+    k = intrinsics[env]
     cam_inv = wp.transform_inverse(cam_xform_w[env])
     world_body0 = env * bodies_per_world
     valid = True
@@ -206,10 +213,17 @@ def project_primitives(
         box = wp.vec4i(0, 0, width - 1, height - 1)
     for p in range(prim_kind.shape[0]):
         X = wp.transform_multiply(cam_inv, prim_world_xform(body_q, world_body0, prim_body[p], prim_xform[p]))
-        prim_cam[env, p] = camera_primitive(prim_kind[p], prim_size[p], X)
+        size = prim_size[p]
+        rgba = prim_color[p]
+        if prim_target[p] != 0:
+            size = size * target_scale[env]
+            rgba = target_color[env]
+        cp = camera_primitive(prim_kind[p], size, X)
+        cp.color = rgba
+        prim_cam[env, p] = cp
         b = wp.vec4i(0, 0, width - 1, height - 1)
         if prim_kind[p] != PRIM_PLANE:
-            b = project_bounds(wp.transform_get_translation(X), bound_radius(prim_kind[p], prim_size[p]), k,
+            b = project_bounds(wp.transform_get_translation(X), bound_radius(prim_kind[p], size), k,
                                width, height, near_clip)
         prim_bounds[env, p] = b
         if roi_full == 0 and prim_candidate[p] != 0 and b[2] >= b[0] and b[3] >= b[1]:
@@ -234,11 +248,12 @@ def camera_primitive(kind: int, size: wp.vec3, X: wp.transform) -> CamPrim:
     cp.ex = wp.quat_rotate_inv(q_c, wp.vec3(1.0, 0.0, 0.0))
     cp.ey = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 1.0, 0.0))
     cp.ez = wp.quat_rotate_inv(q_c, wp.vec3(0.0, 0.0, 1.0))
+    cp.size = size
     return cp
 
 
 @wp.func
-def intersect_camera_primitive(cp: CamPrim, size: wp.vec3, dx: float, dy: float, near_clip: float) -> float:
+def intersect_camera_primitive(cp: CamPrim, dx: float, dy: float, near_clip: float) -> float:
     """Forward depth t > near_clip of the ray t (dx, dy, -1) to the primitive, NO_HIT if it misses."""
     t = NO_HIT
     if cp.kind == PRIM_SPHERE:
@@ -261,9 +276,9 @@ def intersect_camera_primitive(cp: CamPrim, size: wp.vec3, dx: float, dy: float,
     else:
         d_l = dx * cp.ex + dy * cp.ey - cp.ez
         if cp.kind == PRIM_BOX:
-            t = intersect_box(cp.o_l, d_l, size, near_clip)
+            t = intersect_box(cp.o_l, d_l, cp.size, near_clip)
         else:
-            t = intersect_plane(cp.o_l, d_l, size, near_clip)
+            t = intersect_plane(cp.o_l, d_l, cp.size, near_clip)
     return t
 
 
@@ -271,8 +286,6 @@ def intersect_camera_primitive(cp: CamPrim, size: wp.vec3, dx: float, dy: float,
 def rasterize_rows(
     intrinsics: wp.array[wp.vec4],
     prim_kind: wp.array[wp.int32],
-    prim_size: wp.array[wp.vec3],
-    prim_color: wp.array[wp.uint32],
     prim_cam: wp.array2d[CamPrim],
     prim_bounds: wp.array2d[wp.vec4i],
     roi: wp.array[wp.vec4i],
@@ -290,7 +303,7 @@ def rasterize_rows(
         if env_mask[env] == 0:
             return
     box = roi[env]
-    k = intrinsics[0]
+    k = intrinsics[env]
     inv_fx = 1.0 / k[0]
     inv_fy = 1.0 / k[1]
     n_prims = prim_kind.shape[0]
@@ -303,12 +316,12 @@ def rasterize_rows(
             for p in range(n_prims):
                 b = prim_bounds[env, p]
                 if i >= b[0] and i <= b[2] and j >= b[1] and j <= b[3]:
-                    t = intersect_camera_primitive(prim_cam[env, p], prim_size[p], dx, dy, near_clip)
+                    t = intersect_camera_primitive(prim_cam[env, p], dx, dy, near_clip)
                     if t < best_t:
                         best_t = t
                         best_p = p
             if best_p >= 0:
-                color[env, j, i] = prim_color[best_p]
+                color[env, j, i] = prim_cam[env, best_p].color
                 depth[env, j, i] = best_t
             else:
                 color[env, j, i] = wp.uint32(0)
@@ -321,21 +334,23 @@ def rows_per_env(device, height: int) -> int:
 
 
 def launch_rasterize_primitives(
-    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, env_mask, near_clip, roi_full, roi, prim_cam,
-    prim_bounds, color, depth
+    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
+    roi_full, roi, prim_cam, prim_bounds, color, depth
 ):
-    """Launcher of `project_primitives` then `rasterize_rows`."""
+    """Launcher of `project_primitives` then `rasterize_rows`; `intrinsics`, `target_scale` and `target_color` are
+    per environment (N,)."""
     n, height, width = color.shape
     dev = color.device
     wp.launch(
         project_primitives, dim=n,
         inputs=[cam_xform_w, intrinsics, body_q, bodies_per_world, prims.kind, prims.body, prims.xform, prims.size,
-                prims.candidate, env_mask, float(near_clip), int(roi_full), height, width],
+                prims.color, prims.candidate, prims.target, target_scale, target_color, env_mask, float(near_clip),
+                int(roi_full), height, width],
         outputs=[roi, prim_cam, prim_bounds], device=dev,
     )
     wp.launch(
         rasterize_rows, dim=(n, rows_per_env(dev, height)),
-        inputs=[intrinsics, prims.kind, prims.size, prims.color, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
+        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
                 rows_per_env(dev, height)],
         outputs=[color, depth], device=dev,
     )

@@ -28,7 +28,14 @@ def test_trace_replays_bit_for_bit(name):
 
 
 def test_fixture_run_evaluates_to_its_recorded_numbers():
-    assert run_eval() == NUMBERS["run_eval"]
+    """To 1e-4 (relative): the environment replays bit for bit (the traces above), but torch's CPU matrix kernels
+    round the policy's last bits differently from one CPU make to another (Intel, AMD), and the metrics sum them."""
+    got, want = run_eval(), NUMBERS["run_eval"]
+    assert got.keys() == want.keys()
+    for name, stats in want.items():
+        assert got[name].keys() == stats.keys(), name
+        for key, value in stats.items():
+            assert got[name][key] == pytest.approx(value, rel=1e-4, abs=1e-7), (name, key)  # seen: 1.2e-5
 
 
 def test_tuners_give_their_recorded_numbers():

@@ -93,11 +93,16 @@ def realism_checks(vehicle: VehicleConfig, timing: TimingConfig, sensors: Sensor
     return out
 
 
+OFFSET_LIMITS = {"camera_pitch_deg": 45.0, "target_hue_deg": 180.0}
+"""The randomised offsets (not factors) and the largest magnitude each range may reach [deg]."""
+
+
 @dataclass(frozen=True)
 class RandomizationConfig:
-    """Per-episode domain randomisation of the vehicle, each a factor drawn uniformly in [lo, hi] at every reset on
-    the device, from an RNG stream of its own (so turning it on leaves the reset and noise draws as they were) as a
-    pure function of that stream and these ranges: the same seed replays the same vehicles. (1, 1): off."""
+    """Per-episode domain randomisation of the vehicle, its camera and the target: each `_scale` a factor, each
+    offset an addition, drawn uniformly in [lo, hi] at every reset on the device, from an RNG stream of its own (so
+    turning it on leaves the reset and noise draws as they were) as a pure function of that stream and these ranges:
+    the same seed replays the same episodes. (1, 1) for a factor, (0, 0) for an offset: off."""
 
     mass_scale: tuple[float, float] = (1.0, 1.0)
     """The drone's mass, in Newton's model arrays (a payload: the rotors' thrust does not follow it)."""
@@ -110,12 +115,32 @@ class RandomizationConfig:
     motor_tau_scale: tuple[float, float] = (1.0, 1.0)
     """Both motor time constants (the rotor actuator)."""
     camera_pitch_deg: tuple[float, float] = (0.0, 0.0)
-    """An offset added to the camera's mount pitch [deg] (up positive; both perception paths): not a factor."""
+    """An offset added to the camera's mount pitch [deg] (up positive; both perception paths)."""
+    focal_scale: tuple[float, float] = (1.0, 1.0)
+    """The camera's focal length (fx and fy; the principal point stays), on top of the evaluation's
+    `conditions.focal_scale`. Rasterised: drawn continuously. Ray-traced: Newton's camera shares one ray set among
+    its views, so the draw is rounded to the nearest of `RAY_FOCAL_LEVELS` evenly spaced values of the range (one
+    ray set, and one render, each)."""
+    target_radius_scale: tuple[float, float] = (1.0, 1.0)
+    """The target's size (its shapes' radius or half extents), as the camera sees it (both perception paths)."""
+    target_hue_deg: tuple[float, float] = (0.0, 0.0)
+    """An offset turning the target's colour around the HSV hue circle (saturation and value kept) [deg]; the
+    colour mask still looks for the scene's target hue, within `perception.hue_tolerance_deg`."""
 
     @property
     def active(self) -> bool:
         return any(tuple(getattr(self, f)) != (1.0, 1.0) for f in self.__dataclass_fields__ if f.endswith("_scale")) \
-            or tuple(self.camera_pitch_deg) != (0.0, 0.0)
+            or any(tuple(getattr(self, f)) != (0.0, 0.0) for f in OFFSET_LIMITS)
+
+    @property
+    def views(self) -> bool:
+        """Whether what the camera sees is randomised (focal length, target size or hue), not only the vehicle."""
+        return (tuple(self.focal_scale) != (1.0, 1.0) or tuple(self.target_radius_scale) != (1.0, 1.0)
+                or tuple(self.target_hue_deg) != (0.0, 0.0))
+
+
+RAY_FOCAL_LEVELS = 5
+"""The focal lengths a ray-traced camera with a randomised focal length renders at (`RandomizationConfig.focal_scale`)."""
 
 
 def randomization_checks(r: RandomizationConfig):
@@ -125,6 +150,7 @@ def randomization_checks(r: RandomizationConfig):
         if name.endswith("_scale"):
             out.append((0.0 < lo <= hi, f"randomization.{name} must be a range 0 < lo <= hi, got {(lo, hi)}"))
         else:
-            out.append((-45.0 <= lo <= hi <= 45.0, f"randomization.{name} must be a range -45 <= lo <= hi <= 45 deg, "
-                                                  f"got {(lo, hi)}"))
+            m = OFFSET_LIMITS[name]
+            out.append((-m <= lo <= hi <= m, f"randomization.{name} must be a range -{m:g} <= lo <= hi <= {m:g} deg, "
+                                             f"got {(lo, hi)}"))
     return out

@@ -66,8 +66,9 @@ class ServoEnv(VecEnv):
         self._build_physics()
         self._allocate_state()
         self._allocate_observations()
-        self.realism = Realism(cfg, self.servo, self.num_envs, self.device, self.consts, self.rng_state.numpy())
         self.perception = make_perception(self.servo, cfg.perception, self.num_envs, self.device)
+        self.realism = Realism(cfg, self.servo, self.num_envs, self.device, self.consts, self.rng_state.numpy(),
+                               self.perception)
         if cfg.conditions.focal_scale != 1.0:
             self.perception.set_focal_scale(cfg.conditions.focal_scale)
         self._graph = None

@@ -42,6 +42,7 @@ class PrimitiveTable:
     size: wp.array  # (P,) vec3: radius / half extents / plane half extents (0 = infinite) [m]
     color: wp.array  # (P,) uint32 packed RGBA
     candidate: wp.array  # (P,) int32: 1 when its colour passes the target segmentation
+    target: wp.array  # (P,) int32: 1 for the target body's own shapes (their size and colour may be randomised)
     count: int
 
 
@@ -94,7 +95,7 @@ def build_servo_model(cfg: EnvConfig, num_worlds: int | None = None, requires_gr
     if mass <= 0.0 or np.any(np.diag(inertia) <= 0.0):
         raise SceneError(f"{scene_cfg.usd_path}: drone {scene_cfg.drone_prim} needs a positive mass and inertia")
     target_color, target_radius, target_is_sphere = _target_look(proto, target, cfg)
-    prims, own = _primitive_table(proto, drone, target_color, cfg)
+    prims, own = _primitive_table(proto, drone, target, target_color, cfg)
     builder = newton.ModelBuilder()
     builder.replicate(proto, num_worlds)
     return ServoModel(
@@ -149,10 +150,10 @@ def _matches(rgb, target_color, pcfg: PerceptionConfig) -> bool:
     return bool(color_matches_target(rgb, np.array(target_color), pcfg.hue_tolerance_deg, pcfg.min_chroma))
 
 
-def _primitive_table(proto, drone: int, target_color, cfg: EnvConfig) -> tuple[PrimitiveTable, list[int]]:
+def _primitive_table(proto, drone: int, target: int, target_color, cfg: EnvConfig) -> tuple[PrimitiveTable, list[int]]:
     """The rasteriser's table of one world's coloured shapes (all but the drone's own, which are returned apart)."""
     sc = cfg.scene
-    kinds, prim_body, xforms, sizes, colors, candidates, own = [], [], [], [], [], [], []
+    kinds, prim_body, xforms, sizes, colors, candidates, targets, own = [], [], [], [], [], [], [], []
     for s in range(proto.shape_count):
         body = int(proto.shape_body[s])
         if body == drone:
@@ -174,6 +175,7 @@ def _primitive_table(proto, drone: int, target_color, cfg: EnvConfig) -> tuple[P
         sizes.append(tuple(float(x) for x in proto.shape_scale[s]))
         colors.append(pack_rgb(color))
         candidates.append(1 if _matches(color, target_color, cfg.perception) and geo != int(newton.GeoType.PLANE) else 0)
+        targets.append(1 if body == target else 0)
     dev = cfg.device
     table = PrimitiveTable(
         kind=wp.array(np.array(kinds, dtype=np.int32), dtype=wp.int32, device=dev),
@@ -182,6 +184,7 @@ def _primitive_table(proto, drone: int, target_color, cfg: EnvConfig) -> tuple[P
         size=wp.array(sizes, dtype=wp.vec3, device=dev),
         color=wp.array(np.array(colors, dtype=np.uint32), dtype=wp.uint32, device=dev),
         candidate=wp.array(np.array(candidates, dtype=np.int32), dtype=wp.int32, device=dev),
+        target=wp.array(np.array(targets, dtype=np.int32), dtype=wp.int32, device=dev),
         count=len(kinds),
     )
     return table, own

@@ -21,9 +21,10 @@ from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
 from newton_servo.kernels.cues import launch_segment_target_cues, target_hue_deg
+from newton_servo.kernels.randomize import launch_randomize_views
 from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
-from newton_servo.sim.model import ServoModel
+from newton_servo.sim.model import ServoModel, pack_rgb
 
 
 class Perception(ABC):
@@ -38,8 +39,22 @@ class Perception(ABC):
         self.width = cam.width
         self.height = cam.height
         self.focal_scale = 1.0
-        self.intrinsics = wp.array([wp.vec4(*cam.intrinsics())], dtype=wp.vec4, device=device)
+        self.base_intrinsics = cam.intrinsics()
+        """(fx, fy, cx, cy) [px] of the scene's camera at `focal_scale`, before any randomised focal length."""
+        self.intrinsics = wp.array([wp.vec4(*self.base_intrinsics)] * num_envs, dtype=wp.vec4, device=device)
+        """(N,) each environment's intrinsics (its randomised focal length, `newton_servo.kernels.randomize`)."""
         self.target_hue_deg = target_hue_deg(servo.target_color)
+        self.target_packed = pack_rgb(servo.target_color)
+        self.target_scale = wp.array(np.ones(num_envs, dtype=np.float32), dtype=wp.float32, device=device)
+        """(N,) each environment's target size factor (randomised; 1 otherwise)."""
+        self.target_rgba = wp.array(np.full(num_envs, self.target_packed, dtype=np.uint32), dtype=wp.uint32,
+                                    device=device)
+        """(N,) each environment's packed target colour (its randomised hue; the scene's otherwise)."""
+        self.view_level = wp.zeros(num_envs, dtype=wp.int32, device=device)
+        """(N,) which of the ray tracer's focal lengths each environment renders at (0 but with a randomised one)."""
+        self.focal_levels = (1.0,)
+        """The focal factors the ray tracer renders at (one ray set each)."""
+        self.draws = None
         shape = (num_envs, self.height, self.width)
         self.color = wp.zeros(shape, dtype=wp.uint32, device=device)  # (N, H, W) packed RGBA
         self.depth = wp.zeros(shape, dtype=wp.float32, device=device)  # (N, H, W) forward depth [m]
@@ -50,12 +65,39 @@ class Perception(ABC):
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
 
     def set_focal_scale(self, scale: float) -> None:
-        """Scale the focal length (SPEC 7.5); call between steps, not inside one."""
+        """Scale the focal length (SPEC 7.5; under any randomised one); call between steps, not inside one."""
         if not scale > 0.0:
             raise ValueError(f"focal scale must be positive, got {scale}")
         self.focal_scale = float(scale)
-        k = self.servo.scene.camera.intrinsics(self.focal_scale)
-        self.intrinsics.assign(np.array([k], dtype=np.float32))
+        self.base_intrinsics = self.servo.scene.camera.intrinsics(self.focal_scale)
+        if self.draws is None:
+            self.intrinsics.assign(np.tile(np.array(self.base_intrinsics, dtype=np.float32), (self.num_envs, 1)))
+        else:
+            self.randomize_views(self.no_mask)
+
+    def randomize_from(self, draws, focal_range: tuple[float, float], focal_levels: int) -> None:
+        """Draw each environment's view from `draws` ((N, len(DRAWS)), `newton_servo.kernels.randomize`) from now
+        on: its focal length (at one of `focal_levels` values of `focal_range` where that is > 1), target size and
+        target colour."""
+        self.draws, self.focal_range, self.levels = draws, tuple(float(x) for x in focal_range), int(focal_levels)
+        self.shapes = self._target_shapes()
+        if self.levels > 1:
+            lo, hi = self.focal_range
+            self.focal_levels = tuple(lo + (hi - lo) * i / (self.levels - 1) for i in range(self.levels))
+
+    def randomize_views(self, env_mask) -> None:
+        """The drawn views of the environments in `env_mask` (empty: every one), after their draws."""
+        shapes, nominal, scale, color = self.shapes
+        launch_randomize_views(env_mask, self.base_intrinsics, self.draws, self.focal_range, self.levels,
+                               self.servo.target_color, self.target_packed, shapes, nominal, self.intrinsics,
+                               self.target_scale, self.target_rgba, self.view_level, scale, color)
+
+    def _target_shapes(self):
+        """Newton's shapes that show the target ((N, S) of each world, their nominal scales, and the model's scale
+        and colour arrays) for a path that draws from them; none here."""
+        d = self.device
+        return (wp.zeros((0, 0), dtype=wp.int32, device=d), wp.zeros(0, dtype=wp.vec3, device=d),
+                wp.zeros(0, dtype=wp.vec3, device=d), wp.zeros(0, dtype=wp.vec3, device=d))
 
     @abstractmethod
     def render(self, state, cam_xform_w: wp.array, env_mask: wp.array, full_frame: bool = False) -> None:
@@ -87,8 +129,8 @@ class RasterPerception(Perception):
     def render(self, state, cam_xform_w, env_mask, full_frame: bool = False) -> None:
         launch_rasterize_primitives(
             cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
-            env_mask, self.cfg.near_clip_m, full_frame, self.roi, self.prim_cam, self.prim_bounds, self.color,
-            self.depth,
+            self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, full_frame, self.roi, self.prim_cam,
+            self.prim_bounds, self.color, self.depth,
         )
 
 
@@ -99,36 +141,53 @@ class RaytracePerception(Perception):
         super().__init__(servo, cfg, num_envs, device)
         self.sensor = SensorCamera(servo.model)
         self.sensor.create_default_light()
-        self.rays = None
+        self.rays = []
         self._compute_rays()
         self.world_indices = wp.zeros(num_envs, dtype=wp.int32, device=device)
         self._skip = int(SensorCamera.WorldRenderFlag.DISABLE_PRESERVE)
 
     def _compute_rays(self) -> None:
+        """One ray set per focal level (one without a randomised focal length)."""
         cam = self.servo.scene.camera
-        self.rays = SensorCamera.compute_camera_rays_pinhole(
+        self.rays = [SensorCamera.compute_camera_rays_pinhole(
             self.width, self.height,
-            focal_length=cam.focal_length_mm * self.focal_scale,
+            focal_length=cam.focal_length_mm * self.focal_scale * level,
             horizontal_aperture=cam.horizontal_aperture_mm,
             vertical_aperture=cam.vertical_aperture_mm,
-            out_rays=self.rays, device=self.device,
-        )
+            out_rays=self.rays[i] if i < len(self.rays) else None, device=self.device,
+        ) for i, level in enumerate(self.focal_levels)]
 
     def set_focal_scale(self, scale: float) -> None:
         super().set_focal_scale(scale)
         self._compute_rays()
 
+    def randomize_from(self, draws, focal_range, focal_levels) -> None:
+        super().randomize_from(draws, focal_range, focal_levels)
+        self._compute_rays()
+
+    def _target_shapes(self):
+        sv, model, d = self.servo, self.servo.model, self.device  # each world's copies of the target's shapes
+        body = model.shape_body.numpy()
+        shapes = np.stack([np.flatnonzero(body == w * sv.bodies_per_world + sv.target_body)
+                           for w in range(self.num_envs)]).astype(np.int32)
+        nominal = model.shape_scale.numpy()[shapes[0]]
+        return (wp.array(shapes, dtype=wp.int32, device=d), wp.array(nominal, dtype=wp.vec3, device=d),
+                model.shape_scale, model.shape_color)
+
     def render(self, state, cam_xform_w, env_mask, full_frame: bool = False) -> None:
         model = self.servo.model
         model.bvh_refit_shapes(state)
-        world_indices = None
-        if env_mask.shape[0] > 0:
-            launch_select_views(env_mask, self._skip, self.world_indices)
-            world_indices = self.world_indices
-        self.sensor.update(
-            state, cam_xform_w, self.rays, color_image=self.color, forward_depth_image=self.depth,
-            world_indices=world_indices,
-        )
+        levels = len(self.rays) > 1
+        for level, rays in enumerate(self.rays):
+            world_indices = None
+            if env_mask.shape[0] > 0 or levels:
+                launch_select_views(env_mask, self.view_level if levels else self.no_mask, level, self._skip,
+                                    self.world_indices)
+                world_indices = self.world_indices
+            self.sensor.update(
+                state, cam_xform_w, rays, color_image=self.color, forward_depth_image=self.depth,
+                world_indices=world_indices,
+            )
         launch_fill_full_roi(self.width, self.height, env_mask, self.roi)
 
 

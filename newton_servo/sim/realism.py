@@ -14,7 +14,7 @@ import numpy as np
 import warp as wp
 
 from newton_servo.config import EnvConfig
-from newton_servo.config.realism import SensorConfig, TimingConfig
+from newton_servo.config.realism import RAY_FOCAL_LEVELS, SensorConfig, TimingConfig
 from newton_servo.kernels.actuators import (
     AirConsts,
     VehicleParams,
@@ -32,7 +32,12 @@ from newton_servo.kernels.sensing import (
     launch_refill_sensors,
     make_sensing_consts,
 )
-from newton_servo.kernels.randomize import launch_pitch_cameras, launch_randomize_vehicles, make_randomization_consts
+from newton_servo.kernels.randomize import (
+    NO_DRAW,
+    launch_pitch_cameras,
+    launch_randomize_vehicles,
+    make_randomization_consts,
+)
 from newton_servo.sim.task_params import fill_struct
 
 DR_STREAM = 0x5EED_D0A1
@@ -42,7 +47,7 @@ DR_STREAM = 0x5EED_D0A1
 class Realism:
     """The realism buffers of `num_envs` environments and the launches that use them."""
 
-    def __init__(self, cfg: EnvConfig, servo, num_envs: int, device, consts, rng_states):
+    def __init__(self, cfg: EnvConfig, servo, num_envs: int, device, consts, rng_states, perception=None):
         self.cfg = cfg
         self.consts = consts
         self.rotors = cfg.vehicle.actuator == "rotors"
@@ -85,10 +90,19 @@ class Realism:
                 setattr(self.nominal_vehicle, name, float(self.nominal[name]))
             self.nominal_inertia = wp.mat33(*np.asarray(servo.inertia_kg_m2, dtype=np.float32).reshape(9))
             self.dr_rng = wp.zeros(n, dtype=wp.uint32, device=device)
-            self.scales = z(n, 6)
-            """(N, 6) this episode's draws: the factors of mass, inertia, thrust, moment, motor time constant; the
-            camera pitch offset [rad]."""
+            self.scales = wp.array(np.tile(np.array(NO_DRAW, dtype=np.float32), (n, 1)), dtype=wp.float32,
+                                   device=device)
+            """(N, len(DRAWS)) this episode's draws (`newton_servo.kernels.randomize.DRAWS`): the factors of mass,
+            inertia, thrust, moment, motor time constant; the camera pitch offset [rad]; the factors of focal length
+            and target size; the target hue offset [deg]."""
             self.pitches = tuple(cfg.randomization.camera_pitch_deg) != (0.0, 0.0)
+            r = cfg.randomization
+            self.views = perception if r.views else None
+            """The perception whose views the draws set (focal length, target size and hue), where those are on."""
+            ray_levels = cfg.perception.mode == "raytraced" and tuple(r.focal_scale) != (1.0, 1.0)
+            self.focal_levels = RAY_FOCAL_LEVELS if ray_levels else 0
+            if self.views is not None:
+                self.views.randomize_from(self.scales, r.focal_scale, self.focal_levels)
             q = servo.scene.camera.mount_quat_b  # xyzw
             self.mount_q = wp.quat(*q)
             self.reseed(rng_states)
@@ -125,8 +139,10 @@ class Realism:
         if self.randomizes:  # first: the rotors start at the new vehicle's reset thrust
             sv = self.servo
             launch_randomize_vehicles(reset_mask, self.ranges, self.nominal_vehicle, sv.mass_kg, self.nominal_inertia,
-                                      sv.bodies_per_world, sv.drone_body, self.dr_rng, self.vehicle, self.model,
-                                      self.scales)
+                                      sv.bodies_per_world, sv.drone_body, self.focal_levels, self.dr_rng, self.vehicle,
+                                      self.model, self.scales)
+            if self.views is not None:
+                self.views.randomize_views(reset_mask)
         if self.rotors:
             launch_reset_rotors(reset_mask, self.consts, self.vehicle, self._rotor_thrust)
         if self.acts and self.cfg.air.moving:
