@@ -130,10 +130,15 @@ def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_h
                 float(pcfg.min_chroma), rows_per_env(dev, height)],
         outputs=[moments], device=dev,
     )
+    launch_finalize_cues(moments, intrinsics, env_mask, width, height, pcfg, cue, pixel_count)
+
+
+def launch_finalize_cues(moments, intrinsics, env_mask, width: int, height: int, pcfg, cue, pixel_count) -> None:
+    """Launcher of `finalize_cues` (after the mask's moments: all of them, or one blob's)."""
     wp.launch(
-        finalize_cues, dim=n,
+        finalize_cues, dim=moments.shape[0],
         inputs=[moments, intrinsics, env_mask, width, height, int(pcfg.min_visible_px), float(pcfg.depth_range_m)],
-        outputs=[cue, pixel_count], device=dev,
+        outputs=[cue, pixel_count], device=moments.device,
     )
 
 

@@ -3,7 +3,7 @@
     edit_scene.py create [PATH] [--force]
     edit_scene.py show PATH [--json]
     edit_scene.py set PATH KEY=VALUE ... [--out NEW]
-    edit_scene.py add-distractor PATH --name N [--shape box|sphere] [--size M] [--position X,Y,Z] [--color C] [--out NEW]
+    edit_scene.py add-distractor PATH --name N [--shape box|sphere] [--size M] [--position X,Y,Z] [--color C|target] [--out NEW]
     edit_scene.py remove-distractor PATH --name N [--out NEW]
 
 Keys for `set`: target.color, target.size (radius, or half edge of a box), target.shape, target.position,
@@ -62,7 +62,8 @@ def build_parser() -> ArgumentParser:
     a.add_argument("--shape", default="box", choices=["box", "sphere"])
     a.add_argument("--size", default="0.3", help="edge of a box or radius of a sphere [m]")
     a.add_argument("--position", default="3,0.6,1.5", help="x,y,z [m]")
-    a.add_argument("--color", default="red")
+    a.add_argument("--color", default="red", help="a colour name, #rrggbb, r,g,b in [0, 1], or 'target': the scene's "
+                   "target colour (a same-colour decoy)")
     a.add_argument("--out")
     r = sub.add_parser("remove-distractor", help="remove a distractor by name")
     r.add_argument("path", type=existing_file)
@@ -96,7 +97,9 @@ def main(argv: list[str]) -> int:
         print(f"wrote {out}: " + ", ".join(f"{k}={v}" for k, v in pairs))
     elif args.command == "add-distractor":
         d = DistractorSpec(name=args.name, shape=args.shape, size_m=parse_positive(args.size, "--size"),
-                           position_m=parse_vector(args.position, 3, "--position"), color=parse_color(args.color))
+                           position_m=parse_vector(args.position, 3, "--position"),
+                           color=tuple(scene_parameters(args.path)["target"]["color"]) if args.color == "target"
+                           else parse_color(args.color))
         out = edit_scene(args.path, lambda st: add_distractor(st, d), usd_out(args.out))
         print(f"wrote {out}: added distractor {d.name} ({d.shape}, {d.size_m} m, colour {args.color})")
     elif args.command == "remove-distractor":

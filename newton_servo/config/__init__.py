@@ -28,6 +28,7 @@ from newton_servo.kernels.records import OBSERVATION
 
 ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only"]
 PerceptionMode = Literal["rasterised", "raytraced"]
+BlobRule = Literal["merged", "largest", "nearest"]
 MotionMode = Literal["static", "lateral", "helix"]
 CurriculumKind = Literal["direct", "visual", "dynamics", "joint"]
 Perturbation = Literal["none", "action", "visual", "dropout"]
@@ -109,6 +110,9 @@ class PerceptionConfig:
     """...and its chroma (max - min of RGB in [0, 1]) is at least this (lit pixels are darker)."""
     near_clip_m: float = 0.01
     """Nearest forward depth the rasteriser draws [m]."""
+    blob: BlobRule = "merged"
+    """Which target-coloured pixels make the cue: `merged` (all of them, one centroid: SPEC 2's, the paper's), or one
+    8-connected component of the mask: `largest`, or `nearest` the previous cue (`newton_servo.kernels.components`)."""
 
 
 @dataclass(frozen=True)
@@ -258,6 +262,7 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (isinstance(cfg.num_envs, int) and cfg.num_envs >= 1, f"num_envs must be a positive integer, got {cfg.num_envs}"),
         (cfg.obs in OBS_DIMS, f"obs must be one of {', '.join(OBS_DIMS)}, got '{cfg.obs}'"),
         (cfg.perception.mode in choices(PerceptionMode), f"perception.mode must be rasterised or raytraced, got '{cfg.perception.mode}'"),
+        (cfg.perception.blob in choices(BlobRule), f"perception.blob must be merged, largest or nearest, got '{cfg.perception.blob}'"),
         (cfg.sim.physics_dt_s > 0.0, f"sim.physics_dt_s must be positive, got {cfg.sim.physics_dt_s}"),
         (cfg.sim.decimation >= 1, f"sim.decimation must be at least 1, got {cfg.sim.decimation}"),
         (cfg.sim.max_episode_steps >= 1, f"sim.episode_length_s gives no policy step: {cfg.sim.episode_length_s}"),

@@ -22,6 +22,8 @@ from newton_servo.sim.scene import ensure_default_scene, read_scene
 
 BYTES_PER_PIXEL = 4 + 4
 """A packed RGBA colour (uint32) and a forward depth (float32) per pixel and environment."""
+BLOB_BYTES_PER_PIXEL = 4
+"""A component label (int32) per pixel and environment, where the cue takes one blob (`perception.blob` not merged)."""
 ROLLOUT_FLOATS_PER_STEP = 4 + 8 + 6
 """Per rollout step and environment besides the observations: actions (4), the Gaussian's mean and std (8),
 reward, done, value, log-probability, return and advantage (6)."""
@@ -55,7 +57,8 @@ def estimate_memory(cfg: TrainConfig, resolution_px: tuple[int, int], num_critic
     w, h = resolution_px
     steps = cfg.ppo.num_steps_per_env
     rollout = 2 * steps * (OBS_DIMS[cfg.env.obs] + num_critic_obs + ROLLOUT_FLOATS_PER_STEP) * 4
-    per_env = w * h * BYTES_PER_PIXEL + rollout + SIM_BYTES_PER_ENV
+    pixel = BYTES_PER_PIXEL + (BLOB_BYTES_PER_PIXEL if cfg.env.perception.blob != "merged" else 0)
+    per_env = w * h * pixel + rollout + SIM_BYTES_PER_ENV
     n = cfg.env.num_envs
     if cfg.env.device.startswith("cuda"):  # the arrays live on the device; the world is built on the host first
         return MemoryEstimate(n, per_env, PROCESS_HOST_BYTES + n * SIM_BYTES_PER_ENV, PROCESS_DEVICE_BYTES + n * per_env)

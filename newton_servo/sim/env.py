@@ -219,7 +219,7 @@ class ServoEnv(VecEnv):
         self.episode_log.clear()
         self.time_out.zero_()
         self._reset_done()
-        self.perception.compute(self.states[0], self.body["cam_xform_w"])
+        self.perception.compute(self.states[0], self.body["cam_xform_w"], fresh=True)
         self._sense(self.reset_mask)
         self._observe()
         self.done.zero_()
@@ -233,15 +233,17 @@ class ServoEnv(VecEnv):
         mask[np.asarray(env_ids, dtype=np.int64)] = 1.0
         self.done.assign(mask)
         self._reset_done()
-        self.perception.compute(self.states[0], self.body["cam_xform_w"], self.reset_mask)
+        self.perception.compute(self.states[0], self.body["cam_xform_w"], self.reset_mask, fresh=True)
         self._sense(self.reset_mask)
         self._observe()
         self.done.zero_()
         return self._publish_obs()
 
-    def place(self, drone_pos_w, target_pos_w, drone_quat_xyzw=None, lin_vel_w=None, ang_vel_w=None) -> TensorDict:
+    def place(self, drone_pos_w, target_pos_w, drone_quat_xyzw=None, lin_vel_w=None, ang_vel_w=None,
+              fresh: bool = True) -> TensorDict:
         """Put every drone and target at the given poses (arrays of num_envs rows, world frame, [m], [m/s],
-        [rad/s]) and refresh the cues and observations. For tests, scripted evaluations and replays."""
+        [rad/s]) and refresh the cues and observations. For tests, scripted evaluations and replays; `fresh` False
+        takes the frame as the next of a sequence (a `nearest` blob rule then tracks from the previous cue)."""
         n, sv = self.num_envs, self.servo
         state = self.states[0]
         q = state.body_q.numpy()
@@ -259,7 +261,7 @@ class ServoEnv(VecEnv):
         state.body_qd.assign(qd)
         self.target_anchor_w.assign(np.asarray(target_pos_w, dtype=np.float32).reshape(n, 3))
         self._body_state(self.all_envs)
-        self.perception.compute(state, self.body["cam_xform_w"])
+        self.perception.compute(state, self.body["cam_xform_w"], fresh=fresh)
         self._sense(self.all_envs)  # the sensors' history restarts at the placed state
         self._observe()
         return self._publish_obs()
@@ -330,7 +332,7 @@ class ServoEnv(VecEnv):
         if self.keep_final_obs:
             self._observe(*self.obs_final)
         self._reset_done()
-        self.perception.compute(state, self.body["cam_xform_w"], self.reset_mask)
+        self.perception.compute(state, self.body["cam_xform_w"], self.reset_mask, fresh=True)
         self._sense(self.reset_mask)  # a reset environment's sensors start again at its new state
         self._observe()
 

@@ -20,7 +20,8 @@ import warp as wp
 from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.cues import launch_segment_target_cues, target_hue_deg
+from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
+from newton_servo.kernels.cues import launch_finalize_cues, launch_segment_target_cues, target_hue_deg
 from newton_servo.kernels.randomize import launch_randomize_views
 from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
@@ -63,6 +64,12 @@ class Perception(ABC):
         self.cue = wp.zeros(num_envs, dtype=wp.vec4, device=device)  # (N,) u, v, d, visible
         self.pixel_count = wp.zeros(num_envs, dtype=wp.int32, device=device)  # (N,)
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
+        self.labels = self.blobs = self.blob_count = None
+        if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
+            self.labels = wp.zeros((num_envs, self.height * self.width), dtype=wp.int32, device=device)
+            self.blobs = wp.zeros((num_envs, MAX_BLOBS), dtype=wp.vec4, device=device)
+            self.blob_count = wp.zeros(num_envs, dtype=wp.int32, device=device)
+            """(N,) the mask's 8-connected components in each image (those past MAX_BLOBS included)."""
 
     def set_focal_scale(self, scale: float) -> None:
         """Scale the focal length (SPEC 7.5; under any randomised one); call between steps, not inside one."""
@@ -107,14 +114,21 @@ class Perception(ABC):
         segmentation needs.
         """
 
-    def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None) -> None:
-        """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty)."""
+    def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None, fresh: bool = False) -> None:
+        """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty); `fresh`: a new
+        episode's first frame, which a `nearest` blob rule takes without the previous cue."""
         mask = self.no_mask if env_mask is None else env_mask
         self.render(state, cam_xform_w, mask)
-        launch_segment_target_cues(
-            self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg, self.moments,
-            self.cue, self.pixel_count,
-        )
+        if self.labels is None:
+            launch_segment_target_cues(
+                self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg, self.moments,
+                self.cue, self.pixel_count,
+            )
+            return
+        launch_select_target_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg,
+                                  self.cfg, fresh, self.cue, self.labels, self.blobs, self.moments, self.blob_count)
+        launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
+                             self.pixel_count)
 
 
 class RasterPerception(Perception):

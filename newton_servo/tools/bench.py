@@ -37,14 +37,14 @@ def _time(fn, device: str, min_s: float, warmup: int) -> float:
 
 
 def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver: str = "semi_implicit",
-              realism: str = "ideal") -> dict:
+              realism: str = "ideal", blob: str = "merged") -> dict:
     from rsl_rl.models import MLPModel  # noqa: PLC0415 (defers rsl-rl and newton: argument errors come fast)
 
     from newton_servo.sim.env import ServoEnv  # noqa: PLC0415 (defers newton)
 
     perception = "raytraced" if mode == "raytraced" else "rasterised"
     cfg = with_realism(EnvConfig(num_envs=num_envs, device=device), realism)
-    cfg = replace(cfg, **{"perception.mode": perception, "sim.solver": solver})
+    cfg = replace(cfg, **{"perception.mode": perception, "sim.solver": solver, "perception.blob": blob})
     t_build = time.perf_counter()
     env = ServoEnv(cfg)
     build_s = time.perf_counter() - t_build
@@ -67,13 +67,14 @@ def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver:
         def fn():
             env.step(actions)
     sec = _time(fn, device, min_s, warmup=5)
-    return {"mode": mode, "realism": realism, "num_envs": num_envs, "device": device, "solver": solver, "graph": env.graphed,
+    return {"mode": mode, "realism": realism, "blob": blob, "num_envs": num_envs, "device": device, "solver": solver, "graph": env.graphed,
             "step_ms": sec * 1e3, "env_steps_per_s": num_envs / sec, "build_s": build_s}
 
 
 def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver: str = "semi_implicit",
-              raytrace_counts=None, progress=print, realisms=("ideal",)) -> list[dict]:
-    """Every mode at its environment counts, under each realism preset in turn (side by side in one run)."""
+              raytrace_counts=None, progress=print, realisms=("ideal",), blobs=("merged",)) -> list[dict]:
+    """Every mode at its environment counts, under each realism preset and blob rule in turn (side by side in one
+    run)."""
     cuda = device.startswith("cuda")
     policy_counts = (GPU_NUM_ENVS,) if not counts else (min(counts),)  # the training size, unless counts were chosen
     counts = counts or (CUDA_COUNTS if cuda else CPU_COUNTS)
@@ -88,26 +89,29 @@ def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver:
             mode_counts = counts
         for n in mode_counts:
             for realism in realisms:
-                row = bench_one(mode, n, device, min_s=min_s, solver=solver, realism=realism)
-                rows.append(row)
-                if progress:
-                    progress(f"  {mode:>18} {realism:>9} {n:>8} envs: {row['env_steps_per_s']:>14,.0f} env-steps/s "
-                             f"({row['step_ms']:.3f} ms/step)")
+                for blob in blobs if mode != "physics" else ("merged",):
+                    row = bench_one(mode, n, device, min_s=min_s, solver=solver, realism=realism, blob=blob)
+                    rows.append(row)
+                    if progress:
+                        progress(f"  {mode:>18} {realism:>9} {blob:>7} {n:>8} envs: {row['env_steps_per_s']:>14,.0f} "
+                                 f"env-steps/s ({row['step_ms']:.3f} ms/step)")
     return rows
 
 
 def format_rows(rows: list[dict], machine: str) -> str:
-    """The rows as a table; with several realism presets, each one's env-steps/s as a share of ideal's."""
-    ideal = {(r["mode"], r["num_envs"]): r["env_steps_per_s"] for r in rows if r.get("realism", "ideal") == "ideal"}
-    lines = [f"machine: {machine}", "", "| mode | realism | envs | env-steps/s | ms/step | of ideal |",
-             "|---|---|---|---|---|---|"]
+    """The rows as a table; with several realism presets or blob rules, each one's env-steps/s as a share of the
+    ideal vehicle's with the merged cue (SPEC 2's)."""
+    plain = lambda r: r.get("realism", "ideal") == "ideal" and r.get("blob", "merged") == "merged"  # noqa: E731
+    ideal = {(r["mode"], r["num_envs"]): r["env_steps_per_s"] for r in rows if plain(r)}
+    lines = [f"machine: {machine}", "", "| mode | realism | blob | envs | env-steps/s | ms/step | of ideal, merged |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         base = ideal.get((r["mode"], r["num_envs"]))
         share = f"{100 * r['env_steps_per_s'] / base:.0f} %" if base else "-"
-        lines.append(f"| {r['mode']} | {r.get('realism', 'ideal')} | {r['num_envs']:,} | {r['env_steps_per_s']:,.0f} | "
-                     f"{r['step_ms']:.3f} | {share} |")
+        lines.append(f"| {r['mode']} | {r.get('realism', 'ideal')} | {r.get('blob', 'merged')} | {r['num_envs']:,} | "
+                     f"{r['env_steps_per_s']:,.0f} | {r['step_ms']:.3f} | {share} |")
     peak = {}
-    for r in (r for r in rows if r.get("realism", "ideal") == "ideal"):
+    for r in (r for r in rows if plain(r)):
         if r["env_steps_per_s"] > peak.get(r["mode"], {}).get("env_steps_per_s", 0):
             peak[r["mode"]] = r
     lines += ["", "peak: " + "; ".join(f"{m} {r['env_steps_per_s']:,.0f} at {r['num_envs']:,} envs"

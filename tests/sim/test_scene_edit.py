@@ -51,6 +51,9 @@ def test_distractors_add_and_remove(tmp_path, repo_root):
     assert run("show", str(src)).stdout.count("distractor Pillar") == 1
     assert run("remove-distractor", str(src), "--name", "Pillar").returncode == 0
     assert scene_parameters(src)["distractors"] == []
+    edit_scene(src, lambda st: apply_edit(st, "target.color", "0,0.8,0.2"))
+    assert run("add-distractor", str(src), "--name", "Decoy", "--color", "target").returncode == 0  # same colour
+    assert scene_parameters(src)["distractors"][0]["color"] == pytest.approx([0.0, 0.8, 0.2])
 
 
 def _cue(tmp_path, name, **edits):
