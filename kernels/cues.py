@@ -119,6 +119,57 @@ def finalize_cues(
         cue[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
 
 
+@wp.kernel
+def mark_cues_on_target(
+    cue: wp.array[wp.vec4],
+    cam_xform_w: wp.array[wp.transform],
+    body_q: wp.array[wp.transform],
+    bodies_per_world: int,
+    target_body: int,
+    intrinsics: wp.array[wp.vec4],
+    target_scale: wp.array[wp.float32],
+    target_radius_m: float,
+    env_mask: wp.array[wp.int32],
+    width: int,
+    height: int,
+    # outputs
+    on_target: wp.array[wp.float32],
+):
+    """1 where the cue is visible and its centroid lies on the true target: inside the ellipse its bounding sphere
+    (radius R = `target_radius_m` x the environment's size factor) projects to, whose centre is the target centre's
+    ground-truth projection and whose semi-axes are f R / sqrt(z^2 - R^2) (z its forward depth); 0 elsewhere."""
+    env = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    c = cue[env]
+    on_target[env] = 0.0
+    if c[3] <= 0.5:
+        return
+    k = intrinsics[env]
+    p = wp.transform_point(wp.transform_inverse(cam_xform_w[env]),
+                           wp.transform_get_translation(body_q[env * bodies_per_world + target_body]))
+    z = -p[2]
+    r = target_radius_m * target_scale[env]
+    if z <= r:
+        return
+    s = 1.0 / wp.sqrt(z * z - r * r)
+    dx = (c[0] * float(width) + k[2] - (k[2] + k[0] * p[0] / z)) / (k[0] * r * s)
+    dy = (c[1] * float(height) + k[3] - (k[3] - k[1] * p[1] / z)) / (k[1] * r * s)
+    if dx * dx + dy * dy <= 1.0:
+        on_target[env] = 1.0
+
+
+def launch_mark_cues_on_target(cue, cam_xform_w, body_q, bodies_per_world: int, target_body: int, intrinsics,
+                               target_scale, target_radius_m: float, env_mask, width: int, height: int,
+                               on_target) -> None:
+    """Launcher of `mark_cues_on_target` (after the cue)."""
+    wp.launch(mark_cues_on_target, dim=cue.shape[0],
+              inputs=[cue, cam_xform_w, body_q, int(bodies_per_world), int(target_body), intrinsics, target_scale,
+                      float(target_radius_m), env_mask, int(width), int(height)],
+              outputs=[on_target], device=cue.device)
+
+
 def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, moments, cue, pixel_count):
     """Launcher of `accumulate_target_moments` then `finalize_cues`; `pcfg` is a `PerceptionConfig`."""
     n, height, width = color.shape

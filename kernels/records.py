@@ -35,6 +35,7 @@ EPISODE_FIELD_NAMES: tuple[str, ...] = REWARD_TERMS + (
     "success_steps",  # visible, centred and at depth
     "time_out",  # 1 when the episode reached the time limit
     "diverged",  # 1 when it ended in a non-finite or blown-up state
+    "locked_steps",  # visible steps whose cue lies on the true target (its ground-truth projection), not a decoy
 )
 EPISODE_FIELDS = len(EPISODE_FIELD_NAMES)
 FIELD: dict[str, int] = {name: i for i, name in enumerate(EPISODE_FIELD_NAMES)}

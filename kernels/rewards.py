@@ -89,7 +89,7 @@ def is_success(visible: float, center_err: float, depth_err_m: float, consts: Ta
 
 @wp.func
 def add_step_to_record(ep_acc: wp.array2d[wp.float32], env: int, terms: vec_terms, r: float, length: int,
-                       visible: float, center_err: float, depth_err_m: float, success: float):
+                       visible: float, center_err: float, depth_err_m: float, success: float, locked: float):
     """Add one step to the running episode record of `env`."""
     for k in range(NUM_TERMS):
         ep_acc[env, k] += terms[k]
@@ -100,6 +100,7 @@ def add_step_to_record(ep_acc: wp.array2d[wp.float32], env: int, terms: vec_term
         ep_acc[env, EP.CENTER_ERROR_SUM] += center_err
         ep_acc[env, EP.DEPTH_ERROR_SUM] += depth_err_m
     ep_acc[env, EP.SUCCESS_STEPS] += success
+    ep_acc[env, EP.LOCKED_STEPS] += visible * locked
 
 
 @wp.func
@@ -133,6 +134,7 @@ def compute_rewards(
     ang_vel_b: wp.array[wp.vec3],
     gravity_b: wp.array[wp.vec3],
     cue: wp.array[wp.vec4],
+    on_target: wp.array[wp.float32],
     consts: TaskConsts,
     # in/out
     episode_length: wp.array[wp.int32],
@@ -178,7 +180,7 @@ def compute_rewards(
         r += t[k]
     reward[env] = r
     timed_out = (not died) and length >= consts.max_episode_steps
-    add_step_to_record(ep_acc, env, t, r, length, visible, center_err, depth_err, success)
+    add_step_to_record(ep_acc, env, t, r, length, visible, center_err, depth_err, success, on_target[env])
     episode_length[env] = length
     done[env] = 0.0
     time_out[env] = 0.0
@@ -189,12 +191,14 @@ def compute_rewards(
         close_record(ep_acc, episodes_done, env, timed_out, diverged, ep_last, ep_first, step_log)
 
 
-def launch_compute_rewards(state, bodies_per_world: int, drone_body: int, body: dict, cue, consts, episode_length,
-                           ep_acc, episodes_done, reward, terms, done, time_out, ep_last, ep_first, step_log) -> None:
-    """Launcher of `compute_rewards`; `body` holds the body-state arrays by name (`compute_body_state`'s outputs)."""
+def launch_compute_rewards(state, bodies_per_world: int, drone_body: int, body: dict, cue, on_target, consts,
+                           episode_length, ep_acc, episodes_done, reward, terms, done, time_out, ep_last, ep_first,
+                           step_log) -> None:
+    """Launcher of `compute_rewards`; `body` holds the body-state arrays by name (`compute_body_state`'s outputs),
+    `on_target` (N,) whether each cue lies on the true target (`mark_cues_on_target`)."""
     wp.launch(
         compute_rewards, dim=reward.shape[0],
         inputs=[state.body_q, state.body_qd, bodies_per_world, drone_body, body["pos_w"], body["ang_vel_b"],
-                body["gravity_b"], cue, consts, episode_length, ep_acc, episodes_done],
+                body["gravity_b"], cue, on_target, consts, episode_length, ep_acc, episodes_done],
         outputs=[reward, terms, done, time_out, ep_last, ep_first, step_log], device=reward.device,
     )

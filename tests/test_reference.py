@@ -29,7 +29,8 @@ def test_trace_replays_bit_for_bit(name):
 
 def test_fixture_run_evaluates_to_its_recorded_numbers():
     """To 1e-4 (relative): the environment replays bit for bit (the traces above), but torch's CPU matrix kernels
-    round the policy's last bits differently from one CPU make to another (Intel, AMD), and the metrics sum them."""
+    round the policy's last bits differently from one CPU make to another (Intel, AMD), and the metrics sum them.
+    `lock` (issue 27) was added to the recorded numbers later, from an AMD machine."""
     got, want = run_eval(), NUMBERS["run_eval"]
     assert got.keys() == want.keys()
     for name, stats in want.items():

@@ -67,7 +67,12 @@ def build_parser() -> ArgumentParser:
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     from newton_servo.evaluation.jobs import agent_setup, make_conditions  # noqa: PLC0415 (defers newton, rsl-rl)
-    from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent  # noqa: PLC0415 (defers newton)
+    from newton_servo.evaluation.protocol import (  # noqa: PLC0415 (defers newton)
+        EXTRA_METRICS,
+        METRICS,
+        EvalConfig,
+        evaluate_agent,
+    )
     from newton_servo.evaluation.recording import EpisodeRecorder  # noqa: PLC0415 (defers newton)
     from newton_servo.evaluation.tables import format_table  # noqa: PLC0415 (defers newton, through the protocol)
 
@@ -97,7 +102,7 @@ def main(argv: list[str]) -> int:
                                live_url=args.rerun_live or LIVE_URL) if args.rerun else None
     result = evaluate_agent(setup.make_agent, setup.env_cfg, ecfg, label=setup.label, progress=not args.quiet,
                             recorder=recorder)
-    print(format_table({setup.label: result}))
+    print(format_table({setup.label: result}, METRICS + EXTRA_METRICS))
     if args.json:
         atomic_write_json(args.json, result)
         print(f"[newton-servo] wrote {args.json}")

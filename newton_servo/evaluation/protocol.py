@@ -23,6 +23,10 @@ from newton_servo.kernels.records import FIELD, REWARD_TERMS
 from newton_servo.sim.env import ServoEnv
 
 METRICS = ("reward", "episode_length", "center_error", "depth_error", "visibility", "success", "survival")
+"""SPEC 4's metrics (the study's tables)."""
+EXTRA_METRICS = ("lock",)
+"""Beside them (issue 27): `lock`, the share of visible steps whose cue lies on the true target, not a decoy (its
+ground-truth projection); evaluate.py prints it."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ def run_metrics(records: np.ndarray) -> dict[str, float]:
         "visibility": float(visible / length) if length > 0 else 0.0,
         "success": float(r[:, FIELD["success_steps"]].sum() / length) if length > 0 else 0.0,
         "survival": float(r[:, FIELD["time_out"]].mean()),
+        "lock": float(r[:, FIELD["locked_steps"]].sum() / visible) if visible > 0 else math.nan,
     }
     for term in REWARD_TERMS:
         out[f"term/{term}"] = float(r[:, FIELD[term]].mean())

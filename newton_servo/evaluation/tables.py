@@ -14,6 +14,7 @@ METRIC_LABELS = {
     "visibility": "visibility",
     "success": "success",
     "survival": "survival",
+    "lock": "lock",
 }
 
 
@@ -30,7 +31,7 @@ def fmt(mean: float, std: float, digits: int, runs=()) -> str:
 
 
 DIGITS = {"reward": 2, "episode_length": 1, "center_error": 4, "depth_error": 4, "visibility": 3, "success": 4,
-          "survival": 3}
+          "survival": 3, "lock": 3}
 
 
 def format_table(results: dict[str, dict], metrics=METRICS) -> str:

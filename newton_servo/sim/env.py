@@ -289,8 +289,8 @@ class ServoEnv(VecEnv):
         """The step's reward stage on the current body state and cue: `reward`, `terms`, `done`, `time_out` and the
         episode records (for tests and tools that set those buffers themselves)."""
         sv, state = self.servo, self.states[0]
-        launch_compute_rewards(state, sv.bodies_per_world, sv.drone_body, self.body, self.perception.cue, self.consts,
-                               self.episode_length, self.ep_acc, self.episodes_done, self.reward, self.terms, self.done,
+        launch_compute_rewards(state, sv.bodies_per_world, sv.drone_body, self.body, self.perception.cue,
+                               self.perception.on_target, self.consts, self.episode_length, self.ep_acc, self.episodes_done, self.reward, self.terms, self.done,
                                self.time_out, self.ep_last, self.ep_first, self.episode_log.step_log)
         self.episode_log.summarise()
 

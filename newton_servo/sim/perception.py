@@ -21,7 +21,12 @@ from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
 from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
-from newton_servo.kernels.cues import launch_finalize_cues, launch_segment_target_cues, target_hue_deg
+from newton_servo.kernels.cues import (
+    launch_finalize_cues,
+    launch_mark_cues_on_target,
+    launch_segment_target_cues,
+    target_hue_deg,
+)
 from newton_servo.kernels.randomize import launch_randomize_views
 from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
@@ -63,6 +68,8 @@ class Perception(ABC):
         self.moments = wp.zeros(num_envs, dtype=wp.vec4, device=device)  # (N,) mask count, sum x, sum y, sum depth
         self.cue = wp.zeros(num_envs, dtype=wp.vec4, device=device)  # (N,) u, v, d, visible
         self.pixel_count = wp.zeros(num_envs, dtype=wp.int32, device=device)  # (N,)
+        self.on_target = wp.zeros(num_envs, dtype=wp.float32, device=device)
+        """(N,) 1 where the cue is visible and lies on the true target (its ground-truth projection; the lock)."""
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
         self.labels = self.blobs = self.blob_count = None
         if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
@@ -124,11 +131,16 @@ class Perception(ABC):
                 self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg, self.moments,
                 self.cue, self.pixel_count,
             )
-            return
-        launch_select_target_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg,
-                                  self.cfg, fresh, self.cue, self.labels, self.blobs, self.moments, self.blob_count)
-        launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
-                             self.pixel_count)
+        else:
+            launch_select_target_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg,
+                                      self.cfg, fresh, self.cue, self.labels, self.blobs, self.moments,
+                                      self.blob_count)
+            launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
+                                 self.pixel_count)
+        sv = self.servo
+        launch_mark_cues_on_target(self.cue, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
+                                   self.intrinsics, self.target_scale, sv.target_radius_m, mask, self.width,
+                                   self.height, self.on_target)
 
 
 class RasterPerception(Perception):

@@ -112,3 +112,33 @@ def test_a_decoy_crossing_breaks_merged_and_nearest_keeps_the_target(perception,
             off[rule].append(np.abs(env.perception.cue.numpy()[0, :2] - want[:2]).max())
     assert max(off["nearest"]) < 1e-6
     assert min(off["merged"]) > 0.03  # the merged centroid sits between the two blobs all along
+
+
+@pytest.mark.parametrize("perception", ["rasterised", "raytraced"])
+def test_lock_says_whether_the_cue_is_on_the_true_target(perception, tmp_path):
+    """The ground-truth lock: 1 for the target alone in view; 0 where `largest` takes a bigger same-colour decoy, and
+    where `merged` puts the centroid between the two; an episode record counts the locked visible steps."""
+    from conftest import make_env
+    from newton_servo.sim.scene import DistractorSpec, SceneSpec, author_scene
+
+    big = author_scene(SceneSpec(distractors=(DistractorSpec("decoy", "sphere", 0.35, (3.0, -1.0, 1.5),
+                                                             (1.0, 0.0, 0.0)),)), tmp_path / "big.usda")
+    common = {"reset.lin_vel_range_mps": 0.0, "reset.yaw_range_rad": 0.0, "perception.mode": perception}
+    drone, target = np.array([[0.0, 0.0, 1.5]] * 3), np.array([[3.0, 0.8, 1.5], [2.5, -0.3, 1.7], [3.5, 0.4, 1.2]])
+    lock = {}
+    for name, extra in {"alone": {}, "largest": {"scene.usd_path": str(big), "perception.blob": "largest"},
+                        "merged": {"scene.usd_path": str(big)}}.items():
+        env = make_env(3, "cpu", **common, **extra)
+        env.place(drone, target)
+        assert env.perception.cue.numpy()[0, 3] == 1.0
+        lock[name] = env.perception.on_target.numpy()
+    np.testing.assert_array_equal(lock["alone"], [1.0, 1.0, 1.0])
+    assert lock["largest"][0] == 0.0 and lock["merged"][0] == 0.0
+    # the record: one step of the first environment, visible and locked
+    from newton_servo.evaluation.protocol import run_metrics
+    from newton_servo.kernels.records import EPISODE_FIELDS, FIELD
+
+    rec = np.zeros((2, EPISODE_FIELDS))
+    rec[:, FIELD["visible_steps"]] = [10, 30]
+    rec[:, FIELD["locked_steps"]] = [10, 20]
+    assert run_metrics(rec)["lock"] == pytest.approx(30 / 40)
