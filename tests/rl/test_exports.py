@@ -64,12 +64,12 @@ def test_exports_give_the_checkpoint_actors_actions(which, request):
     (inp,), (out,) = session.get_inputs(), session.get_outputs()
     assert (inp.name, inp.shape[1], inp.type, out.name, out.shape[1]) == ("obs", 12, "tensor(float)", "actions", 4)
     (got_onnx,) = session.run(None, {"obs": obs})
-    np.testing.assert_allclose(got_onnx, want, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got_onnx, want, rtol=2e-6, atol=1e-5)  # a few float32 ulps: the large inputs give actions ~30
 
     scripted = torch.jit.load(str(run / "policy.pt"))
     with torch.no_grad():
         got_jit = scripted(torch.from_numpy(obs)).numpy()
-    np.testing.assert_allclose(got_jit, want, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got_jit, want, rtol=2e-6, atol=1e-5)
 
 
 def test_exports_carry_the_observation_normaliser(fresh_run):
@@ -84,7 +84,7 @@ def test_exports_carry_the_observation_normaliser(fresh_run):
     with torch.no_grad():
         got = scripted(torch.from_numpy(obs)).numpy()
     assert np.abs(got - unnormalised).max() > 1e-3
-    np.testing.assert_allclose(got, torch_actions(agent, obs), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got, torch_actions(agent, obs), rtol=2e-6, atol=1e-5)
 
 
 def test_fresh_checkpoint_holds_only_tensors_and_plain_data(fresh_run):
