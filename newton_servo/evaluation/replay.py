@@ -138,7 +138,7 @@ def serve_web(path, bind: str = DEFAULT_BIND, port: int = WEB_PORT, grpc_port: i
         _wait_listening(server, host, port)
         print(f"serving {path} on http://{shown}:{port}/?url={urllib.parse.quote(grpc_url, safe='')} "
               "(Ctrl-C stops)", flush=True)
-        return server.wait()
+        return _wait_interruptibly(server)
     except KeyboardInterrupt:
         return 0
     finally:
@@ -212,6 +212,17 @@ def _interrupt_on_hangup():
             signal.signal(s, handler)
 
     return restore
+
+
+def _wait_interruptibly(server: subprocess.Popen, poll_s: float = 0.2) -> int:
+    """The server's exit status, waiting in short slices: a signal that the OS hands to another thread (Rerun's SDK
+    runs its own) does not interrupt a blocking wait in the main thread, so a single `wait()` could miss a Ctrl-C;
+    between slices Python runs the handler (KeyboardInterrupt for SIGINT)."""
+    while True:
+        try:
+            return server.wait(timeout=poll_s)
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _stop(server: subprocess.Popen, timeout_s: float = 10.0) -> None:
