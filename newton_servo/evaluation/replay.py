@@ -126,7 +126,7 @@ def serve_web(path, bind: str = DEFAULT_BIND, port: int = WEB_PORT, grpc_port: i
     # its own session: a Ctrl-C reaches this process only, which stops the server and reports
     server = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, env=env,
                               start_new_session=True)
-    restore = _interrupt_on_hangup()
+    restore = _interrupt_on_signals()
     try:
         _wait_listening(server, host, grpc_port)
         grpc_url = f"rerun+http://{shown}:{grpc_port}/proxy"
@@ -195,16 +195,18 @@ def _wait_listening(server: subprocess.Popen, host: str, port: int, timeout_s: f
             time.sleep(0.1)
 
 
-def _interrupt_on_hangup():
-    """Turn SIGTERM and SIGHUP into KeyboardInterrupt while serving, so that the server is stopped, not orphaned;
-    returns the function that restores the previous handlers."""
+def _interrupt_on_signals():
+    """Turn SIGINT, SIGTERM and SIGHUP into KeyboardInterrupt while serving, so that the server is stopped, not
+    orphaned (SIGINT too: a process started in the background of a script without job control inherits it ignored,
+    and Python then installs no Ctrl-C handler of its own); returns the function that restores the previous
+    handlers."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    signals = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    signals = [getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)]
     previous = {s: signal.signal(s, interrupt) for s in signals}
 
     def restore() -> None:
