@@ -218,7 +218,7 @@ def pack_rgb(rgb: wp.vec3) -> wp.uint32:
 @wp.kernel
 def randomize_views(
     env_mask: wp.array[wp.int32],
-    base_k: wp.vec4,
+    base_k: wp.array[wp.vec4],
     scales: wp.array2d[wp.float32],
     focal_range: wp.vec2,
     focal_levels: int,
@@ -234,7 +234,8 @@ def randomize_views(
     shape_scale: wp.array[wp.vec3],
     shape_color: wp.array[wp.vec3],
 ):
-    """Each selected env's drawn view (an empty mask: every one): intrinsics `base_k` with fx, fy times the focal
+    """Each selected env's drawn view (an empty mask: every one): intrinsics `base_k[0]` (an array, so that a
+    captured graph reads a changed one) with fx, fy times the focal
     factor, the target's size factor and colour (hue turned; the packed nominal where not), the ray set of its focal
     level (0 unless `focal_levels` > 1), and, for each of its world's target shapes (`target_shapes` (N, S); none
     for the rasteriser), Newton's shape scale and colour."""
@@ -245,7 +246,8 @@ def randomize_views(
     f = scales[env, 6]
     s = scales[env, 7]
     hue = scales[env, 8]
-    intrinsics[env] = wp.vec4(base_k[0] * f, base_k[1] * f, base_k[2], base_k[3])
+    k = base_k[0]
+    intrinsics[env] = wp.vec4(k[0] * f, k[1] * f, k[2], k[3])
     target_scale[env] = s
     rgb = nominal_rgb
     packed = nominal_packed
@@ -268,7 +270,7 @@ def launch_randomize_views(env_mask, base_k, scales, focal_range, focal_levels, 
                            shape_scale, shape_color) -> None:
     """Launcher of `randomize_views` (after `randomize_vehicles`, and for every env when the base intrinsics change)."""
     wp.launch(randomize_views, dim=intrinsics.shape[0],
-              inputs=[env_mask, wp.vec4(*base_k), scales, wp.vec2(*focal_range), int(focal_levels),
+              inputs=[env_mask, base_k, scales, wp.vec2(*focal_range), int(focal_levels),
                       wp.vec3(*nominal_rgb), wp.uint32(nominal_packed), target_shapes, nominal_shape_scale],
               outputs=[intrinsics, target_scale, target_color, view_level, shape_scale, shape_color],
               device=intrinsics.device)

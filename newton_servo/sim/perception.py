@@ -47,6 +47,8 @@ class Perception(ABC):
         self.focal_scale = 1.0
         self.base_intrinsics = cam.intrinsics()
         """(fx, fy, cx, cy) [px] of the scene's camera at `focal_scale`, before any randomised focal length."""
+        self.base_k = wp.array([wp.vec4(*self.base_intrinsics)], dtype=wp.vec4, device=device)
+        """(1,) `base_intrinsics` on the device, which the randomised views read (inside a captured step too)."""
         self.intrinsics = wp.array([wp.vec4(*self.base_intrinsics)] * num_envs, dtype=wp.vec4, device=device)
         """(N,) each environment's intrinsics (its randomised focal length, `newton_servo.kernels.randomize`)."""
         self.target_hue_deg = target_hue_deg(servo.target_color)
@@ -84,6 +86,7 @@ class Perception(ABC):
             raise ValueError(f"focal scale must be positive, got {scale}")
         self.focal_scale = float(scale)
         self.base_intrinsics = self.servo.scene.camera.intrinsics(self.focal_scale)
+        self.base_k.assign(np.array([self.base_intrinsics], dtype=np.float32))
         if self.draws is None:
             self.intrinsics.assign(np.tile(np.array(self.base_intrinsics, dtype=np.float32), (self.num_envs, 1)))
         else:
@@ -102,7 +105,7 @@ class Perception(ABC):
     def randomize_views(self, env_mask) -> None:
         """The drawn views of the environments in `env_mask` (empty: every one), after their draws."""
         shapes, nominal, scale, color = self.shapes
-        launch_randomize_views(env_mask, self.base_intrinsics, self.draws, self.focal_range, self.levels,
+        launch_randomize_views(env_mask, self.base_k, self.draws, self.focal_range, self.levels,
                                self.servo.target_color, self.target_packed, shapes, nominal, self.intrinsics,
                                self.target_scale, self.target_rgba, self.view_level, scale, color)
 

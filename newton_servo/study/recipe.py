@@ -21,6 +21,7 @@ import pathlib
 
 import numpy as np
 
+from newton_servo.config import REPO_ROOT
 from newton_servo.runio import atomic_write_json, atomic_write_text, read_curves, short_revision
 from newton_servo.study.driver import Left, Part, drive
 from newton_servo.study.jobs import BASELINE, CANDIDATES, EvalJob, Method, RecipeConfig, StudyConfig, eval_path, run_dir
@@ -130,6 +131,13 @@ def run_recipe(cfg: RecipeConfig, quiet: bool = False) -> RecipeResult:
     return RecipeResult(Left(0, 0, ""), recipe, met, len(held[recipe]))
 
 
+def _recorded_out(out) -> str:
+    """The output folder as the record names it: from the repository root where it lies inside, else by its name
+    (no machine path)."""
+    path = pathlib.Path(out).resolve()
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else path.name
+
+
 def write_outputs(cfg: RecipeConfig, scores: dict, recipe: str, held: dict, timing: dict) -> None:
     out = pathlib.Path(cfg.out)
     head = ["recipe", "seeds meeting", "reward", "success", "survival [%]", "training survival, last 50 it (min)",
@@ -154,7 +162,7 @@ def write_outputs(cfg: RecipeConfig, scores: dict, recipe: str, held: dict, timi
                      f"{lo:.2f}-{hi:.2f}; training {np.mean([s['train_s'] for s in v]):.0f} s per run (the PPO loop)")
     record = {"rule": __doc__.split("The rule, stated in the output: ")[1].strip(), "candidates": CANDIDATES,
               "search": scores, "recipe": recipe, "heldout": held, "commit": short_revision(),
-              "config": dataclasses.asdict(cfg)}
+              "config": {**dataclasses.asdict(cfg), "out": _recorded_out(cfg.out)}}
     atomic_write_json(out / "recipe.json", record)
     text = "\n".join([
         "# A training recipe for every seed", "",
