@@ -13,7 +13,9 @@ import warp as wp
 MOTION_STATIC = wp.constant(0)
 MOTION_LATERAL = wp.constant(1)
 MOTION_HELIX = wp.constant(2)
-MOTION_CODES = {"static": 0, "lateral": 1, "helix": 2}
+MOTION_JUMP = wp.constant(3)
+MOTION_EVASIVE = wp.constant(4)
+MOTION_CODES = {"static": 0, "lateral": 1, "helix": 2, "jump": 3, "evasive": 4}
 
 
 @wp.struct
@@ -32,6 +34,20 @@ class RuntimeParams:
     action_noise_std: float
     cue_noise_std: float
     cue_dropout_prob: float
+    jump_angle_min_rad: float
+    jump_angle_max_rad: float
+    jump_time_min_s: float
+    jump_time_max_s: float
+    jump_prob: float
+    evasive_speed_mps: float
+    evasive_turn_rate_rad_s: float
+    evasive_height_min_m: float
+    evasive_height_max_m: float
+    occlusion_steps: int
+    occlusion_time_min_s: float
+    occlusion_time_max_s: float
+    occlusion_prob: float
+    reacquire_window_steps: int
 
 
 @wp.struct

@@ -22,6 +22,15 @@ OBSERVATION: tuple[str, ...] = (
     "u", "v", "d",  # the cue: normalised image offsets and depth
 )
 OBS_FULL_DIM = len(OBSERVATION)
+MEMORY: tuple[str, ...] = (
+    "seen",  # 1 when this step's observed cue is visible
+    "last_u", "last_v", "last_d",  # the last visible observed cue (0 before the first one)
+    "since_seen",  # time since that cue [s], capped at MEMORY_HORIZON_S (the cap before the first one)
+)
+"""The memory entries after the 12 (issue 27): the `memory` observation variant keeps all 17."""
+OBS_EXT_DIM = OBS_FULL_DIM + len(MEMORY)
+MEMORY_HORIZON_S = 5.0
+"""`since_seen` stops growing here [s] (a policy input of order one)."""
 
 REWARD_TERMS: tuple[str, ...] = ("center", "depth", "visible", "ang_vel", "height")
 """The reward terms (SPEC 4), in kernel order: `terms[:, k]` and the first fields of the episode record."""
@@ -36,6 +45,10 @@ EPISODE_FIELD_NAMES: tuple[str, ...] = REWARD_TERMS + (
     "time_out",  # 1 when the episode reached the time limit
     "diverged",  # 1 when it ended in a non-finite or blown-up state
     "locked_steps",  # visible steps whose cue lies on the true target (its ground-truth projection), not a decoy
+    "losses",  # target losses (visible -> not visible) resolved: re-acquired, or not within the window
+    "reacquired",  # of them, re-acquired (visible and locked again) within ConditionsConfig.reacquire_window_s
+    "reacquire_steps",  # steps from loss to re-acquisition, summed over the re-acquired losses
+    "lost_for",  # state, not a metric: steps since the current loss (0: not lost)
 )
 EPISODE_FIELDS = len(EPISODE_FIELD_NAMES)
 FIELD: dict[str, int] = {name: i for i, name in enumerate(EPISODE_FIELD_NAMES)}

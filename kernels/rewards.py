@@ -11,7 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from newton_servo.kernels.body_state import is_finite_transform
-from newton_servo.kernels.params import TaskConsts
+from newton_servo.kernels.params import RuntimeParams, TaskConsts
 from newton_servo.kernels.records import EP, EPISODE_FIELDS, REWARD_TERMS
 
 NUM_TERMS = len(REWARD_TERMS)
@@ -104,13 +104,43 @@ def add_step_to_record(ep_acc: wp.array2d[wp.float32], env: int, terms: vec_term
 
 
 @wp.func
+def track_loss(ep_acc: wp.array2d[wp.float32], env: int, visible: float, locked: float, window_steps: int):
+    """Target loss and re-acquisition (issue 27) in the record's `lost_for` state: 0 before the target was first
+    seen on lock, 1 while tracking, k >= 2 lost for k - 1 steps, -1 lost past the window. A loss (tracking, then
+    not visible) ends re-acquired when the cue is visible and on the true target again within `window_steps`."""
+    s = ep_acc[env, EP.LOST_FOR]
+    back = visible * locked > 0.5
+    if s == 0.0 or s == -1.0:
+        if back:
+            s = 1.0
+    elif s == 1.0:
+        if visible < 0.5:
+            s = 2.0
+    else:
+        if back:
+            ep_acc[env, EP.LOSSES] += 1.0
+            ep_acc[env, EP.REACQUIRED] += 1.0
+            ep_acc[env, EP.REACQUIRE_STEPS] += s - 1.0
+            s = 1.0
+        elif s - 1.0 >= float(window_steps):
+            ep_acc[env, EP.LOSSES] += 1.0
+            s = -1.0
+        else:
+            s = s + 1.0
+    ep_acc[env, EP.LOST_FOR] = s
+
+
+@wp.func
 def close_record(ep_acc: wp.array2d[wp.float32], episodes_done: wp.array[wp.int32], env: int, timed_out: bool,
                  diverged: bool, ep_last: wp.array2d[wp.float32], ep_first: wp.array2d[wp.float32],
                  step_log: wp.array[wp.float32]):
     """End the episode of `env`: mark how it ended, keep its record (the last one, and the first since the last
-    reset), and add it to this step's log sums (then the count)."""
+    reset), and add it to this step's log sums (then the count). A loss still open at a crash was not re-acquired;
+    one open at the time limit is left uncounted (censored)."""
     if timed_out:
         ep_acc[env, EP.TIME_OUT] = 1.0
+    elif ep_acc[env, EP.LOST_FOR] >= 2.0:
+        ep_acc[env, EP.LOSSES] += 1.0
     if diverged:
         ep_acc[env, EP.DIVERGED] = 1.0
     first = episodes_done[env] == 0
@@ -135,6 +165,7 @@ def compute_rewards(
     gravity_b: wp.array[wp.vec3],
     cue: wp.array[wp.vec4],
     on_target: wp.array[wp.float32],
+    params: wp.array[RuntimeParams],
     consts: TaskConsts,
     # in/out
     episode_length: wp.array[wp.int32],
@@ -181,6 +212,7 @@ def compute_rewards(
     reward[env] = r
     timed_out = (not died) and length >= consts.max_episode_steps
     add_step_to_record(ep_acc, env, t, r, length, visible, center_err, depth_err, success, on_target[env])
+    track_loss(ep_acc, env, visible, on_target[env], params[0].reacquire_window_steps)
     episode_length[env] = length
     done[env] = 0.0
     time_out[env] = 0.0
@@ -191,7 +223,7 @@ def compute_rewards(
         close_record(ep_acc, episodes_done, env, timed_out, diverged, ep_last, ep_first, step_log)
 
 
-def launch_compute_rewards(state, bodies_per_world: int, drone_body: int, body: dict, cue, on_target, consts,
+def launch_compute_rewards(state, bodies_per_world: int, drone_body: int, body: dict, cue, on_target, params, consts,
                            episode_length, ep_acc, episodes_done, reward, terms, done, time_out, ep_last, ep_first,
                            step_log) -> None:
     """Launcher of `compute_rewards`; `body` holds the body-state arrays by name (`compute_body_state`'s outputs),
@@ -199,6 +231,6 @@ def launch_compute_rewards(state, bodies_per_world: int, drone_body: int, body: 
     wp.launch(
         compute_rewards, dim=reward.shape[0],
         inputs=[state.body_q, state.body_qd, bodies_per_world, drone_body, body["pos_w"], body["ang_vel_b"],
-                body["gravity_b"], cue, on_target, consts, episode_length, ep_acc, episodes_done],
+                body["gravity_b"], cue, on_target, params, consts, episode_length, ep_acc, episodes_done],
         outputs=[reward, terms, done, time_out, ep_last, ep_first, step_log], device=reward.device,
     )

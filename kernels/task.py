@@ -1,11 +1,12 @@
-"""Task kernels: target motion, resets and observations (SPEC 1, 3, 7); rewards are in `rewards.py`."""
+"""Task kernels: target paths, resets and observations (SPEC 1, 3, 7); rewards are in `rewards.py`, the movers
+(target, moving distractors) and the occluder in `events.py`."""
 
 from __future__ import annotations
 
 import warp as wp
 
 from newton_servo.kernels.params import MOTION_HELIX, MOTION_LATERAL, RuntimeParams, TaskConsts
-from newton_servo.kernels.records import EPISODE_FIELDS, OBS_FULL_DIM
+from newton_servo.kernels.records import EPISODE_FIELDS, MEMORY_HORIZON_S, OBS_EXT_DIM, OBS_FULL_DIM
 
 PRIVILEGED_DIM = 5
 """Critic extras: target position in the body frame (3, known even when the target is out of view), the
@@ -13,54 +14,40 @@ noise-free normalised cue depth (0 when not visible) and visibility."""
 
 
 @wp.func
-def target_offset_w(p: RuntimeParams, t: float) -> wp.vec3:
-    """Offset of a moving target from its reset position at time t [s] (SPEC 7.3)."""
-    wt = p.motion_omega_rad_s * t
-    if p.motion == MOTION_LATERAL:
-        return wp.vec3(0.0, p.lateral_amplitude_m * wp.sin(wt), 0.0)
-    if p.motion == MOTION_HELIX:
-        return wp.vec3(
-            p.helix_depth_amplitude_m * (1.0 - wp.cos(wt)),
-            p.lateral_amplitude_m * wp.sin(wt),
-            p.helix_vertical_amplitude_m * wp.sin(0.5 * wt),
-        )
+def path_offset(motion: int, omega: float, lateral_m: float, depth_m: float, vertical_m: float, t: float) -> wp.vec3:
+    """Offset of a body on a periodic path from its reset position at time t [s] (SPEC 7.3); zero for the other
+    modes (static; jump and evasive move from a state, `newton_servo.kernels.events`)."""
+    wt = omega * t
+    if motion == MOTION_LATERAL:
+        return wp.vec3(0.0, lateral_m * wp.sin(wt), 0.0)
+    if motion == MOTION_HELIX:
+        return wp.vec3(depth_m * (1.0 - wp.cos(wt)), lateral_m * wp.sin(wt), vertical_m * wp.sin(0.5 * wt))
     return wp.vec3(0.0, 0.0, 0.0)
 
 
 @wp.func
-def target_velocity_w(p: RuntimeParams, t: float) -> wp.vec3:
-    w = p.motion_omega_rad_s
-    wt = w * t
-    if p.motion == MOTION_LATERAL:
-        return wp.vec3(0.0, p.lateral_amplitude_m * w * wp.cos(wt), 0.0)
-    if p.motion == MOTION_HELIX:
-        return wp.vec3(
-            p.helix_depth_amplitude_m * w * wp.sin(wt),
-            p.lateral_amplitude_m * w * wp.cos(wt),
-            p.helix_vertical_amplitude_m * 0.5 * w * wp.cos(0.5 * wt),
-        )
+def path_velocity(motion: int, omega: float, lateral_m: float, depth_m: float, vertical_m: float, t: float) -> wp.vec3:
+    """The time derivative of `path_offset`."""
+    wt = omega * t
+    if motion == MOTION_LATERAL:
+        return wp.vec3(0.0, lateral_m * omega * wp.cos(wt), 0.0)
+    if motion == MOTION_HELIX:
+        return wp.vec3(depth_m * omega * wp.sin(wt), lateral_m * omega * wp.cos(wt),
+                       vertical_m * 0.5 * omega * wp.cos(0.5 * wt))
     return wp.vec3(0.0, 0.0, 0.0)
 
 
-@wp.kernel
-def move_targets(
-    target_anchor_w: wp.array[wp.vec3],
-    episode_length: wp.array[wp.int32],
-    params: wp.array[RuntimeParams],
-    consts: TaskConsts,
-    bodies_per_world: int,
-    target_body: int,
-    # outputs
-    body_q: wp.array[wp.transform],
-    body_qd: wp.array[wp.spatial_vector],
-):
-    """Place each kinematic target on its path at the time the step being taken ends."""
-    env = wp.tid()
-    p = params[0]
-    t = float(episode_length[env] + 1) * consts.policy_dt_s
-    b = env * bodies_per_world + target_body
-    body_q[b] = wp.transform(target_anchor_w[env] + target_offset_w(p, t), wp.quat_identity())
-    body_qd[b] = wp.spatial_vector(target_velocity_w(p, t), wp.vec3(0.0, 0.0, 0.0))
+@wp.func
+def target_offset_w(p: RuntimeParams, t: float) -> wp.vec3:
+    """Offset of a moving target from its reset position at time t [s] (SPEC 7.3)."""
+    return path_offset(p.motion, p.motion_omega_rad_s, p.lateral_amplitude_m, p.helix_depth_amplitude_m,
+                       p.helix_vertical_amplitude_m, t)
+
+
+@wp.func
+def target_velocity_w(p: RuntimeParams, t: float) -> wp.vec3:
+    return path_velocity(p.motion, p.motion_omega_rad_s, p.lateral_amplitude_m, p.helix_depth_amplitude_m,
+                         p.helix_vertical_amplitude_m, t)
 
 
 @wp.kernel
@@ -140,14 +127,20 @@ def compute_observations(
     params: wp.array[RuntimeParams],
     consts: TaskConsts,
     policy_columns: wp.array[wp.int32],
+    episode_length: wp.array[wp.int32],
+    commit: int,
     # in/out
     rng_state: wp.array[wp.uint32],
+    last_cue: wp.array[wp.vec3],
+    since_seen_s: wp.array[wp.float32],
     # outputs
     obs_full: wp.array2d[wp.float32],
     obs_policy: wp.array2d[wp.float32],
     obs_critic: wp.array2d[wp.float32],
 ):
-    """12D observation [v_b, omega_b, g_b, u, v, d] with the evaluation-time cue noise and dropout."""
+    """12D observation [v_b, omega_b, g_b, u, v, d] with the evaluation-time cue noise and dropout, then the memory
+    of the observed cue [seen, last u, v, d, time since seen] (a new episode's starts empty); `commit` 1 keeps the
+    memory as this step's (0 for a look at the state before a reset)."""
     env = wp.tid()
     p = params[0]
     rng = rng_state[env]
@@ -169,12 +162,27 @@ def compute_observations(
     lv = lin_vel_b[env]
     av = ang_vel_b[env]
     g = gravity_b[env]
-    full = wp.vector(lv[0], lv[1], lv[2], av[0], av[1], av[2], g[0], g[1], g[2], u, v, d, length=OBS_FULL_DIM,
-                     dtype=float)
-    for k in range(OBS_FULL_DIM):
+    last = last_cue[env]
+    since = since_seen_s[env] + consts.policy_dt_s
+    if episode_length[env] == 0:
+        last = wp.vec3(0.0)
+        since = MEMORY_HORIZON_S
+    seen = float(0.0)
+    if u != 0.0 or v != 0.0 or d != 0.0:  # a removed or invisible cue is all zeros
+        seen = 1.0
+        last = wp.vec3(finite_or_zero(u), finite_or_zero(v), finite_or_zero(d))
+        since = 0.0
+    since = wp.min(since, MEMORY_HORIZON_S)
+    if commit != 0:
+        last_cue[env] = last
+        since_seen_s[env] = since
+    full = wp.vector(lv[0], lv[1], lv[2], av[0], av[1], av[2], g[0], g[1], g[2], u, v, d, seen, last[0], last[1],
+                     last[2], since, length=OBS_EXT_DIM, dtype=float)
+    for k in range(OBS_EXT_DIM):
         x = finite_or_zero(full[k])
         full[k] = x
-        obs_full[env, k] = x
+        if k < OBS_FULL_DIM:
+            obs_full[env, k] = x
     n_policy = policy_columns.shape[0]
     for k in range(n_policy):
         x = full[policy_columns[k]]
@@ -189,14 +197,6 @@ def compute_observations(
         obs_critic[env, n_policy + 4] = c[3]
 
 
-def launch_move_targets(target_anchor_w, episode_length, params, consts, bodies_per_world: int, target_body: int,
-                        state) -> None:
-    """Launcher of `move_targets` into `state`."""
-    wp.launch(move_targets, dim=target_anchor_w.shape[0],
-              inputs=[target_anchor_w, episode_length, params, consts, bodies_per_world, target_body],
-              outputs=[state.body_q, state.body_qd], device=target_anchor_w.device)
-
-
 def launch_reset_envs(done, params, consts, bodies_per_world: int, drone_body: int, target_body: int, rng_state, state,
                       smoothed, ep_acc, episode_length, target_anchor_w, reset_mask) -> None:
     """Launcher of `reset_envs` on `state` (the environments flagged in `done`)."""
@@ -206,10 +206,11 @@ def launch_reset_envs(done, params, consts, bodies_per_world: int, drone_body: i
                        reset_mask], device=done.device)
 
 
-def launch_compute_observations(body: dict, cue, params, consts, policy_columns, rng_state, obs_full, obs_policy,
-                                obs_critic) -> None:
-    """Launcher of `compute_observations`; `body` holds the body-state arrays by name."""
+def launch_compute_observations(body: dict, cue, params, consts, policy_columns, episode_length, commit: bool,
+                                rng_state, memory: tuple, obs_full, obs_policy, obs_critic) -> None:
+    """Launcher of `compute_observations`; `body` holds the body-state arrays by name, `memory` the (N,) vec3 last
+    cue and (N,) float32 time since seen."""
     wp.launch(compute_observations, dim=obs_full.shape[0],
               inputs=[body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], body["target_pos_b"], cue, params, consts,
-                      policy_columns],
-              outputs=[rng_state, obs_full, obs_policy, obs_critic], device=obs_full.device)
+                      policy_columns, episode_length, int(commit)],
+              outputs=[rng_state, *memory, obs_full, obs_policy, obs_critic], device=obs_full.device)

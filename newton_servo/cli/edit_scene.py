@@ -3,8 +3,15 @@
     edit_scene.py create [PATH] [--force]
     edit_scene.py show PATH [--json]
     edit_scene.py set PATH KEY=VALUE ... [--out NEW]
-    edit_scene.py add-distractor PATH --name N [--shape box|sphere] [--size M] [--position X,Y,Z] [--color C|target] [--out NEW]
+    edit_scene.py add-distractor PATH --name N [--shape box|sphere] [--size M] [--position X,Y,Z] [--color C|target]
+                  [--motion MODE [--freq HZ] [--amplitude M]] [--out NEW]
     edit_scene.py remove-distractor PATH --name N [--out NEW]
+    edit_scene.py clutter PATH --count N [--seed S] [--out NEW]
+
+A distractor with --motion is a kinematic body that keeps, in every episode, its offset from the target's reset
+position (its --position minus the scene's target position) and moves from there as the mode says (static, lateral,
+helix, jump, evasive; `static` holds the offset). `clutter` adds N random static boxes and spheres of non-target
+colours behind and beside the target's region (`newton_servo.sim.distractors.make_clutter`).
 
 Keys for `set`: target.color, target.size (radius, or half edge of a box), target.shape, target.position,
 camera.focal_length, camera.resolution (WxH), camera.pitch (degrees, up positive), vehicle.mass,
@@ -19,8 +26,9 @@ from __future__ import annotations
 import json
 import pathlib
 
-from newton_servo.cli import ArgumentParser, existing_file, run_main
-from newton_servo.config import DEFAULT_SCENE
+from newton_servo.cli import ArgumentParser, existing_file, non_negative_float, non_negative_int, positive_int, run_main
+from newton_servo.config import DEFAULT_SCENE, MotionMode, choices
+from newton_servo.sim.distractors import make_clutter
 from newton_servo.sim.scene import DistractorSpec, SceneError, SceneSpec, author_scene
 from newton_servo.sim.scene_edit import (
     EDITABLE,
@@ -64,7 +72,16 @@ def build_parser() -> ArgumentParser:
     a.add_argument("--position", default="3,0.6,1.5", help="x,y,z [m]")
     a.add_argument("--color", default="red", help="a colour name, #rrggbb, r,g,b in [0, 1], or 'target': the scene's "
                    "target colour (a same-colour decoy)")
+    a.add_argument("--motion", choices=choices(MotionMode),
+                   help="a moving distractor: its motion mode (default: a static shape)")
+    a.add_argument("--freq", type=non_negative_float, default=0.25, help="a lateral or helix path's frequency [Hz] (default 0.25)")
+    a.add_argument("--amplitude", type=non_negative_float, default=0.6, help="a lateral or helix path's amplitude [m] (default 0.6)")
     a.add_argument("--out")
+    k = sub.add_parser("clutter", help="add random boxes and spheres of non-target colours")
+    k.add_argument("path", type=existing_file)
+    k.add_argument("--count", required=True, type=positive_int)
+    k.add_argument("--seed", type=non_negative_int, default=0)
+    k.add_argument("--out")
     r = sub.add_parser("remove-distractor", help="remove a distractor by name")
     r.add_argument("path", type=existing_file)
     r.add_argument("--name", required=True)
@@ -99,9 +116,19 @@ def main(argv: list[str]) -> int:
         d = DistractorSpec(name=args.name, shape=args.shape, size_m=parse_positive(args.size, "--size"),
                            position_m=parse_vector(args.position, 3, "--position"),
                            color=tuple(scene_parameters(args.path)["target"]["color"]) if args.color == "target"
-                           else parse_color(args.color))
+                           else parse_color(args.color), motion=args.motion,
+                           motion_freq_hz=args.freq, amplitude_m=args.amplitude)
         out = edit_scene(args.path, lambda st: add_distractor(st, d), usd_out(args.out))
-        print(f"wrote {out}: added distractor {d.name} ({d.shape}, {d.size_m} m, colour {args.color})")
+        moving = f", moving: {d.motion}" if d.motion else ""
+        print(f"wrote {out}: added distractor {d.name} ({d.shape}, {d.size_m} m, colour {args.color}{moving})")
+    elif args.command == "clutter":
+        params = scene_parameters(args.path)
+        taken = {d["name"] for d in params["distractors"]}
+        prefix = next(f"clutter{i or ''}" for i in range(1000) if not any(n.startswith(f"clutter{i or ''}_")
+                                                                           for n in taken))
+        items = make_clutter(args.count, args.seed, params["target"]["color"], prefix=prefix)
+        out = edit_scene(args.path, lambda st: [add_distractor(st, d) for d in items], usd_out(args.out))
+        print(f"wrote {out}: added {len(items)} clutter objects ({prefix}_000..., seed {args.seed})")
     elif args.command == "remove-distractor":
         out = edit_scene(args.path, lambda st: remove_distractor(st, args.name), usd_out(args.out))
         print(f"wrote {out}: removed distractor {args.name}")
@@ -124,7 +151,9 @@ def format_parameters(p: dict) -> str:
     ]
     for d in p["distractors"]:
         lines.append(f"  distractor {d['name']}: {d['shape']} of size {d['size_m']:g} m, colour "
-                     f"{tuple(round(x, 3) for x in d['color'])}, at {tuple(round(x, 3) for x in d['position_m'])} m")
+                     f"{tuple(round(x, 3) for x in d['color'])}, at {tuple(round(x, 3) for x in d['position_m'])} m"
+                     + (f", moving: {d['motion']} ({d['motion_freq_hz']:g} Hz, {d['amplitude_m']:g} m)"
+                        if "motion" in d else ""))
     return "\n".join(lines)
 
 

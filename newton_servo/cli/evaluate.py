@@ -15,7 +15,7 @@ from newton_servo.cli import (
     positive_int,
     run_main,
 )
-from newton_servo.config import ConfigError, MotionMode, ObsVariant, PerceptionMode, Perturbation, choices
+from newton_servo.config import BlobRule, ConfigError, MotionMode, ObsVariant, PerceptionMode, Perturbation, choices
 from newton_servo.config.presets import PRESETS
 from newton_servo.control.controllers import CONTROLLERS
 from newton_servo.devices import resolve_device
@@ -45,6 +45,12 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--motion", choices=choices(MotionMode), default="static")
     p.add_argument("--perturb", choices=choices(Perturbation), default="none")
     p.add_argument("--level", type=non_negative_float, default=0.2, help="noise std or dropout probability (default 0.2)")
+    p.add_argument("--duration", type=positive_float, default=1.0,
+                   help="--perturb occlusion: how long the occluder hides the target [s] (default 1)")
+    p.add_argument("--blob", choices=choices(BlobRule),
+                   help="which target-coloured pixels make the cue (default: the run's own, merged)")
+    p.add_argument("--search", action="store_true",
+                   help="a classical controller searches for a lost target (yaws towards where it was last seen)")
     p.add_argument("--focal-scale", type=positive_float, default=1.0)
     p.add_argument("--obs", choices=choices(ObsVariant),
                    help="observation variant (a checkpoint's own is used when omitted)")
@@ -77,7 +83,7 @@ def main(argv: list[str]) -> int:
     from newton_servo.evaluation.tables import format_table  # noqa: PLC0415 (defers newton, through the protocol)
 
     device = resolve_device(args.device)
-    conditions = make_conditions(args.motion, args.perturb, args.level, args.focal_scale)
+    conditions = make_conditions(args.motion, args.perturb, args.level, args.focal_scale, args.duration)
     if args.json:
         out = pathlib.Path(args.json)
         if out.is_dir():
@@ -90,14 +96,16 @@ def main(argv: list[str]) -> int:
         raise ConfigError("--rerun-live streams the recording: give --rerun DIR too")
     if args.rerun_live:
         check_viewer(args.rerun_live)
-    setup = agent_setup(args.policy, device, args.obs, args.gains, args.scene, args.perception, args.realism)
+    setup = agent_setup(args.policy, device, args.obs, args.gains, args.scene, args.perception, args.realism,
+                        args.blob, args.search)
     if setup.trained_final is not None:
         print(f"[newton-servo] evaluating on the final task this policy was trained to: {setup.trained_final}",
               flush=True)
     ecfg = EvalConfig(episodes=args.episodes, runs=args.runs, seed=args.seed, conditions=conditions, task=setup.task)
     if not args.quiet:
+        what = f"{args.duration} s" if args.perturb == "occlusion" else f"level {args.level}"
         print(f"[newton-servo] {setup.label}: {ecfg.runs} runs x {ecfg.episodes} episodes, motion {args.motion}, "
-              f"perturbation {args.perturb} (level {args.level}), focal scale {args.focal_scale}, on {device}", flush=True)
+              f"perturbation {args.perturb} ({what}), focal scale {args.focal_scale}, on {device}", flush=True)
     recorder = EpisodeRecorder(args.rerun, episodes=args.rerun_episodes, live=bool(args.rerun_live),
                                live_url=args.rerun_live or LIVE_URL) if args.rerun else None
     result = evaluate_agent(setup.make_agent, setup.env_cfg, ecfg, label=setup.label, progress=not args.quiet,

@@ -14,6 +14,13 @@ import typing
 from dataclasses import dataclass, field
 from typing import Literal
 
+from newton_servo.config.conditions import (  # noqa: F401 (re-exported)
+    OCCLUDER_RADIUS_SCALE,
+    ConditionsConfig,
+    MotionMode,
+    Perturbation,
+    conditions_checks,
+)
 from newton_servo.config.realism import (
     AirConfig,
     RandomizationConfig,
@@ -24,31 +31,30 @@ from newton_servo.config.realism import (
     realism_checks,
 )
 from newton_servo.config.scene import DEFAULT_SCENE, REPO_ROOT, SceneConfig, file_sha256  # noqa: F401 (re-exported)
-from newton_servo.kernels.records import OBSERVATION
+from newton_servo.kernels.records import MEMORY, OBSERVATION
 
-ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only"]
+ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only", "memory"]
 PerceptionMode = Literal["rasterised", "raytraced"]
 BlobRule = Literal["merged", "largest", "nearest"]
-MotionMode = Literal["static", "lateral", "helix"]
 CurriculumKind = Literal["direct", "visual", "dynamics", "joint"]
-Perturbation = Literal["none", "action", "visual", "dropout"]
-"""Evaluation-time perturbations (SPEC 7.4): none, Gaussian action noise, Gaussian cue noise, cue dropout."""
 
 SolverKind = Literal["xpbd", "semi_implicit"]
 
 _CUE = ("u", "v", "d")
+_MEMORY = frozenset(MEMORY)
 POLICY_COLUMNS: dict[str, tuple[int, ...]] = {
-    variant: tuple(i for i, name in enumerate(OBSERVATION) if keep(name)) for variant, keep in (
-        ("full", lambda name: True),
-        ("no_depth", lambda name: name != "d"),
+    variant: tuple(i for i, name in enumerate(OBSERVATION + MEMORY) if keep(name)) for variant, keep in (
+        ("full", lambda name: name not in _MEMORY),
+        ("no_depth", lambda name: name != "d" and name not in _MEMORY),
         ("no_proprio", lambda name: name in _CUE),
-        ("state_only", lambda name: name not in _CUE),
+        ("state_only", lambda name: name not in _CUE and name not in _MEMORY),
+        ("memory", lambda name: True),
     )
 }
-"""Which of the 12 observation entries [v_b, omega_b, g_b, u, v, d] (`kernels.records.OBSERVATION`) each variant
-keeps (SPEC 3)."""
+"""Which of the observation entries [v_b, omega_b, g_b, u, v, d] (`kernels.records.OBSERVATION`, SPEC 3) and the
+memory after them [seen, last u, v, d, time since seen] (`kernels.records.MEMORY`, issue 27) each variant keeps."""
 OBS_DIMS: dict[str, int] = {variant: len(cols) for variant, cols in POLICY_COLUMNS.items()}
-"""Policy observation size per variant: 12, 11, 3, 9."""
+"""Policy observation size per variant: 12, 11, 3, 9, 17."""
 
 CPU_NUM_ENVS = 1024
 """Environments of a training run on a CPU (the main job, the study, the sweeps)."""
@@ -185,25 +191,6 @@ class RewardConfig:
 
 
 @dataclass(frozen=True)
-class ConditionsConfig:
-    """Evaluation-time conditions (SPEC 7.3-7.5); the defaults are nominal."""
-
-    motion: MotionMode = "static"
-    motion_freq_hz: float = 0.25
-    lateral_amplitude_m: float = 0.60
-    helix_depth_amplitude_m: float = 0.45
-    helix_vertical_amplitude_m: float = 0.35
-    action_noise_std: float = 0.0
-    """Gaussian noise added to the normalised action before clipping and smoothing."""
-    cue_noise_std: float = 0.0
-    """Gaussian noise added to the observed cue (u, v, d) when visible."""
-    cue_dropout_prob: float = 0.0
-    """Probability per step that the observed cue is removed (zeroed, as not visible)."""
-    focal_scale: float = 1.0
-    """Scale of the camera's focal length at evaluation."""
-
-
-@dataclass(frozen=True)
 class EnvConfig:
     """Everything that defines one vectorised environment."""
 
@@ -267,11 +254,6 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (cfg.sim.decimation >= 1, f"sim.decimation must be at least 1, got {cfg.sim.decimation}"),
         (cfg.sim.max_episode_steps >= 1, f"sim.episode_length_s gives no policy step: {cfg.sim.episode_length_s}"),
         (cfg.sim.solver in choices(SolverKind), f"sim.solver must be xpbd or semi_implicit, got '{cfg.sim.solver}'"),
-        (cfg.conditions.motion in choices(MotionMode), f"conditions.motion must be static, lateral or helix, got '{cfg.conditions.motion}'"),
-        (cfg.conditions.action_noise_std >= 0.0, f"conditions.action_noise_std must be >= 0, got {cfg.conditions.action_noise_std}"),
-        (cfg.conditions.cue_noise_std >= 0.0, f"conditions.cue_noise_std must be >= 0, got {cfg.conditions.cue_noise_std}"),
-        (0.0 <= cfg.conditions.cue_dropout_prob <= 1.0, f"conditions.cue_dropout_prob must be in [0, 1], got {cfg.conditions.cue_dropout_prob}"),
-        (cfg.conditions.focal_scale > 0.0, f"conditions.focal_scale must be positive, got {cfg.conditions.focal_scale}"),
         (cfg.perception.depth_range_m > 0.0, f"perception.depth_range_m must be positive, got {cfg.perception.depth_range_m}"),
         (cfg.perception.min_visible_px >= 1, f"perception.min_visible_px must be at least 1, got {cfg.perception.min_visible_px}"),
         (0.0 < cfg.task.action_limit <= 1.0, f"task.action_limit must be in (0, 1], got {cfg.task.action_limit}"),
@@ -282,6 +264,7 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (cfg.reset.ang_vel_range_rad_s >= 0.0, f"reset.ang_vel_range_rad_s must be >= 0, got {cfg.reset.ang_vel_range_rad_s}"),
         (cfg.termination.min_height_m < cfg.reset.spawn_height_m < cfg.termination.max_height_m, "reset.spawn_height_m must lie between the termination heights"),
         (cfg.reward.center_scale > 0.0 and cfg.reward.depth_scale_m > 0.0, "reward.center_scale and reward.depth_scale_m must be positive"),
+        *conditions_checks(cfg.conditions),
         *realism_checks(cfg.vehicle, cfg.timing, cfg.sensors, cfg.air),
         *randomization_checks(cfg.randomization),
     ]

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from newton_servo.config import OBS_DIMS, REPO_ROOT
-from newton_servo.control.controllers import CONTROLLERS, ClassicalServo, ServoGains
+from newton_servo.control.controllers import CONTROLLERS, ClassicalServo, SearchConfig, ServoGains
 from newton_servo.runio import RunError, load_checkpoint
 
 DEFAULT_GAINS = REPO_ROOT / "configs" / "classical_gains.json"
@@ -29,14 +29,17 @@ class PolicyAgent:
         self.obs = meta["obs"]
         self.num_obs = int(meta["num_obs"])
         ppo = meta["train"]["ppo"]
-        from rsl_rl.models import MLPModel  # noqa: PLC0415 (defers rsl-rl, seconds to import)
+        from rsl_rl.models import MLPModel, RNNModel  # noqa: PLC0415 (defers rsl-rl, seconds to import)
 
         dummy = TensorDict({"policy": torch.zeros(1, self.num_obs, device=device)}, batch_size=[1])
-        self.actor = MLPModel(
+        rnn = {"rnn_type": ppo["rnn_type"], "rnn_hidden_dim": int(ppo["rnn_hidden_dim"]),
+               "rnn_num_layers": int(ppo["rnn_num_layers"])} if ppo.get("rnn_type") else {}
+        self.actor = (RNNModel if rnn else MLPModel)(
             dummy, {"actor": ["policy"]}, "actor", 4, hidden_dims=list(ppo["actor_hidden_dims"]),
             activation=ppo["activation"], obs_normalization=ppo["obs_normalization"],
-            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]},
+            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]}, **rnn,
         ).to(device)
+        self.recurrent = bool(rnn)
         try:
             self.actor.load_state_dict(data["actor_state_dict"])
         except RuntimeError:
@@ -51,8 +54,11 @@ class PolicyAgent:
                 f"but --obs {obs_variant} gives {OBS_DIMS[obs_variant]}D"
             )
 
+    @torch.inference_mode()
     def reset(self, done: torch.Tensor | None = None) -> None:
-        pass
+        """A recurrent actor forgets the environments that reset (all when `done` is None)."""
+        if self.recurrent:
+            self.actor.reset(None if done is None else (done > 0.5).float())
 
     @torch.inference_mode()
     def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
@@ -110,14 +116,16 @@ def _untuned(kind: str, why: str) -> ServoGains:
     return ServoGains()
 
 
-def make_classical(kind: str, env, gains: ServoGains | None = None, gain_matrix=None) -> ClassicalAgent:
-    """A classical controller for `env` with `gains` (default: the tuned ones), or per-env `gain_matrix`."""
+def make_classical(kind: str, env, gains: ServoGains | None = None, gain_matrix=None,
+                   search: SearchConfig | None = None) -> ClassicalAgent:
+    """A classical controller for `env` with `gains` (default: the tuned ones), or per-env `gain_matrix`; with
+    `search`, it searches for a lost target."""
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller '{kind}' (choose from {', '.join(CONTROLLERS)})")
     gains = load_gains(kind) if gains is None else gains
     ctrl = ClassicalServo(
         gains, depth=kind == CONTROLLERS[1], num_envs=env.num_envs, thrust_to_weight=env.servo.scene.thrust_to_weight,
         desired_depth_norm=env.cfg.reward.desired_depth_m / env.cfg.perception.depth_range_m,
-        policy_dt_s=env.cfg.sim.policy_dt_s, device=env.device, gain_matrix=gain_matrix,
+        policy_dt_s=env.cfg.sim.policy_dt_s, device=env.device, gain_matrix=gain_matrix, search=search,
     )
     return ClassicalAgent(ctrl)

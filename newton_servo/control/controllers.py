@@ -13,6 +13,12 @@ position), and produce the same normalised 4D action [a_T, a_tx, a_ty, a_tz]:
 du, dv, de_d are finite differences of consecutive policy steps divided by the policy dt. A cue of
 all zeros is "not visible" (the environment zeroes it then): only the inner stabilisation terms act,
 and the derivative memory restarts. Every command is clipped to fixed limits.
+
+With a `SearchConfig` (issue 27), a controller that has lost the target searches for it: after a grace time it
+yaws towards where the target was last seen (the sign of its last u; right when it left at the centre), sweeping
+back and forth with a growing reach, at a commanded yaw rate held by the rate loop:
+
+    a_tz = Kd_wz (w_search - w_z),   w_search = s_u sign(u_last) rate (reversed at each sweep bound)
 """
 
 from __future__ import annotations
@@ -54,6 +60,19 @@ class ServoGains:
     """|a_tau| clip."""
 
 
+@dataclass(frozen=True)
+class SearchConfig:
+    """How a classical controller searches for a lost target."""
+
+    rate_rad_s: float = 2.0
+    """Commanded yaw rate while searching [rad/s]."""
+    grace_s: float = 0.3
+    """Time without the target before the search starts [s] (a short occlusion passes without one)."""
+    sweep_rad: float = 1.4
+    """The first sweep's reach [rad] (80 deg: a target that jumped 50-80 deg off the axis comes into view); each
+    later sweep turns back through twice this."""
+
+
 CONTROLLERS: tuple[str, ...] = ("classical2d", "classical3d")
 """The classical controllers by name: Classical Servo 2D (no depth term) and 3D (SPEC 6)."""
 
@@ -74,9 +93,11 @@ class ClassicalServo:
     """Classical Servo 2D (`depth=False`) or 3D (`depth=True`) for `num_envs` environments."""
 
     def __init__(self, gains: ServoGains, depth: bool, num_envs: int, thrust_to_weight: float,
-                 desired_depth_norm: float, policy_dt_s: float, device: str = "cpu", gain_matrix=None):
+                 desired_depth_norm: float, policy_dt_s: float, device: str = "cpu", gain_matrix=None,
+                 search: SearchConfig | None = None):
         """`gain_matrix` (num_envs, len(GAIN_NAMES)) gives each environment its own gains (for a
-        population search); otherwise every environment uses `gains`."""
+        population search); otherwise every environment uses `gains`. `search`: search for a lost target."""
+        self.search = search
         self.gains = gains
         self.depth = depth
         self.a_hover = 2.0 / thrust_to_weight - 1.0
@@ -89,17 +110,36 @@ class ClassicalServo:
             self.k = {name: gm[:, i] for i, name in enumerate(GAIN_NAMES)}
         self.prev_cue = torch.zeros(num_envs, 3, device=device)  # (N, 3) u, v, e_d at the last step
         self.has_prev = torch.zeros(num_envs, dtype=torch.bool, device=device)  # (N,)
+        self.last_dir = torch.zeros(num_envs, device=device)  # (N,) +1 / -1: the side the target was last seen on
+        self.lost_s = torch.zeros(num_envs, device=device)  # (N,) time without the target [s]
 
     @property
     def name(self) -> str:
-        return CONTROLLERS[1] if self.depth else CONTROLLERS[0]
+        return (CONTROLLERS[1] if self.depth else CONTROLLERS[0]) + ("+search" if self.search else "")
 
     def reset(self, done: torch.Tensor | None = None) -> None:
-        """Forget the derivative memory of the environments that reset (all when `done` is None)."""
+        """Forget the derivative and search memory of the environments that reset (all when `done` is None)."""
         if done is None:
             self.has_prev.zero_()
+            self.last_dir.zero_()
+            self.lost_s.zero_()
         else:
-            self.has_prev &= done < 0.5
+            keep = done < 0.5
+            self.has_prev &= keep
+            self.last_dir *= keep
+            self.lost_s *= keep
+
+    def _search_rate(self, u: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+        """(N,) the commanded yaw rate of a search [rad/s]: 0 while the target is visible, before it was first seen,
+        and during the grace time."""
+        sc = self.search
+        self.last_dir.copy_(torch.where(visible, torch.where(u < 0.0, -1.0, 1.0), self.last_dir))
+        self.lost_s.copy_(torch.where(visible, torch.zeros_like(self.lost_s), self.lost_s + self.dt))
+        tau = self.lost_s - sc.grace_s
+        leg = sc.sweep_rad / sc.rate_rad_s  # the first sweep's duration [s]
+        back = torch.floor((tau - leg).clamp(min=0.0) / (2.0 * leg)) % 2 == 0  # on a reversed sweep
+        direction = torch.where((tau > leg) & back, -self.last_dir, self.last_dir)
+        return torch.where(tau > 0.0, self.gains.s_u * direction * sc.rate_rad_s, torch.zeros_like(tau))
 
     def __call__(self, obs_full: torch.Tensor) -> torch.Tensor:
         """(N, 12) observation -> (N, 4) action."""
@@ -116,6 +156,8 @@ class ClassicalServo:
         vis = visible.float()
         du, dv, de = rate[:, 0], rate[:, 1], rate[:, 2]
         a_tz = vis * g.s_u * (k["kp_u"] * u + k["kd_u"] * du) - k["kd_wz"] * w_b[:, 2]
+        if self.search is not None:
+            a_tz = a_tz + k["kd_wz"] * self._search_rate(u, visible)
         a_t = self.a_hover + vis * g.s_v * (k["kp_v"] * v + k["kd_v"] * dv) - k["kd_vz"] * v_b[:, 2]
         a_tx = g.s_r * k["kp_r"] * g_b[:, 1] - k["kd_r"] * w_b[:, 0]
         a_ty = g.s_p * k["kp_p"] * g_b[:, 0] - k["kd_p"] * w_b[:, 1]

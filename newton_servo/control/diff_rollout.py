@@ -63,7 +63,7 @@ class DiffRollout:
         self.states = [self.model.state(requires_grad=True) for _ in range(T * self.dec + 1)]
         self.control = self.model.control()
         self.consts = make_task_consts(env_cfg, self.servo)
-        self.params = wp.array([make_runtime_params(TaskParams(), env_cfg.conditions)], dtype=RuntimeParams, device=dev)
+        self.params = wp.array([make_runtime_params(TaskParams(), env_cfg.conditions, env_cfg.sim.policy_dt_s)], dtype=RuntimeParams, device=dev)
         cam = self.servo.scene.camera
         self.mount = wp.transform(wp.vec3(*cam.mount_pos_b), wp.quat(*cam.mount_quat_b))
         self.intrinsics = wp.array([wp.vec4(*cam.intrinsics(env_cfg.conditions.focal_scale))], dtype=wp.vec4, device=dev)

@@ -10,16 +10,16 @@ from collections.abc import Callable
 from newton_servo.config import ConditionsConfig, ConfigError, EnvConfig, SceneConfig, TaskParams, from_dict, replace
 from newton_servo.config.presets import with_realism
 from newton_servo.control.agents import PolicyAgent, load_gains, make_classical
-from newton_servo.control.controllers import CONTROLLERS
+from newton_servo.control.controllers import CONTROLLERS, SearchConfig
 from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 from newton_servo.rl.selection import run_policy
 from newton_servo.runio import RunError, atomic_write_json
 
 
 def make_conditions(motion: str = "static", perturb: str = "none", level: float = 0.2,
-                    focal_scale: float = 1.0) -> ConditionsConfig:
+                    focal_scale: float = 1.0, duration_s: float = 1.0) -> ConditionsConfig:
     """The conditions of an evaluation: target motion, one perturbation at `level` (a std, or a dropout
-    probability), focal-length scale."""
+    probability) or an occlusion of `duration_s`, focal-length scale."""
     if perturb == "dropout" and level > 1.0:
         raise ConfigError(f"--level is a dropout probability for --perturb dropout and must be <= 1, got {level}")
     c = ConditionsConfig(motion=motion, focal_scale=focal_scale)
@@ -29,6 +29,10 @@ def make_conditions(motion: str = "static", perturb: str = "none", level: float 
         c = dataclasses.replace(c, cue_noise_std=level)
     elif perturb == "dropout":
         c = dataclasses.replace(c, cue_dropout_prob=level)
+    elif perturb == "occlusion":
+        if not duration_s > 0.0:
+            raise ConfigError(f"--duration must be positive for --perturb occlusion, got {duration_s}")
+        c = dataclasses.replace(c, occlusion_s=duration_s)
     return c
 
 
@@ -60,21 +64,26 @@ class AgentSetup:
 
 
 def agent_setup(policy: str, device: str, obs: str | None = None, gains: str | None = None, scene: str | None = None,
-                perception: str | None = None, realism: str | None = None) -> AgentSetup:
-    """`policy` is a checkpoint (or run directory) or a controller's name; `obs`, `gains`, `scene`, `perception` and
-    `realism` change the observation variant (a checkpoint must match it), the controller's gains file, the USD
-    scene, the perception path and the flight realism (a preset's name; default: a policy's own, a controller's
-    ideal)."""
+                perception: str | None = None, realism: str | None = None, blob: str | None = None,
+                search: bool = False) -> AgentSetup:
+    """`policy` is a checkpoint (or run directory) or a controller's name; `obs`, `gains`, `scene`, `perception`,
+    `realism` and `blob` change the observation variant (a checkpoint must match it), the controller's gains file,
+    the USD scene, the perception path, the flight realism (a preset's name; default: a policy's own, a controller's
+    ideal) and the blob rule; `search` gives a controller its search for a lost target (`SearchConfig`)."""
     task, final = TaskParams(), None
     if policy in CONTROLLERS:
         env_cfg = EnvConfig(device=device, obs=obs or "full")
         frozen = load_gains(policy, gains)
-        make_agent, label = (lambda env: make_classical(policy, env, frozen)), policy
+        how = SearchConfig() if search else None
+        make_agent = lambda env: make_classical(policy, env, frozen, search=how)  # noqa: E731
+        label = policy + ("+search" if search else "")
     else:
         checkpoint = resolve_checkpoint(policy)
         agent = PolicyAgent(checkpoint, device)
         env_cfg = from_dict(EnvConfig, agent.meta["train"]["env"])
         env_cfg = dataclasses.replace(env_cfg, scene=env_cfg.scene.located(checkpoint.parent))  # the run's own copy
+        if search:
+            raise ConfigError("--search is a classical controller's; a policy searches as it learned to")
         if obs:
             agent.check_obs(obs)
         env_cfg = replace(env_cfg, device=device, obs=agent.obs)
@@ -89,6 +98,8 @@ def agent_setup(policy: str, device: str, obs: str | None = None, gains: str | N
         env_cfg = dataclasses.replace(env_cfg, scene=SceneConfig(usd_path=str(pathlib.Path(scene).resolve())))
     if perception:
         env_cfg = replace(env_cfg, **{"perception.mode": perception})
+    if blob:
+        env_cfg = replace(env_cfg, **{"perception.blob": blob})
     return AgentSetup(label, env_cfg, task, make_agent, final)
 
 

@@ -18,15 +18,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from newton_servo.config import ConditionsConfig, EnvConfig, TaskParams, to_dict
+from newton_servo.config import ConditionsConfig, EnvConfig, SimConfig, TaskParams, to_dict
 from newton_servo.kernels.records import FIELD, REWARD_TERMS
 from newton_servo.sim.env import ServoEnv
 
 METRICS = ("reward", "episode_length", "center_error", "depth_error", "visibility", "success", "survival")
 """SPEC 4's metrics (the study's tables)."""
-EXTRA_METRICS = ("lock",)
-"""Beside them (issue 27): `lock`, the share of visible steps whose cue lies on the true target, not a decoy (its
-ground-truth projection); evaluate.py prints it."""
+EXTRA_METRICS = ("lock", "reacquire_rate", "reacquire_time_s")
+"""Beside them (issue 27), printed by evaluate.py: `lock`, the share of visible steps whose cue lies on the true
+target, not a decoy (its ground-truth projection); `reacquire_rate`, the share of target losses (visible, then not)
+after which the cue is back on the true target within `ConditionsConfig.reacquire_window_s` (a loss still open at
+the time limit is not counted; one open at a crash counts as not re-acquired); `reacquire_time_s`, the mean time
+from loss to re-acquisition over the re-acquired ones. Both are NaN for runs without a loss."""
 
 
 @dataclass(frozen=True)
@@ -44,11 +47,12 @@ class EvalConfig:
     """The task evaluated on: the hard static setting of SPEC 4 (p = 1), or the final task a policy was trained to."""
 
 
-def run_metrics(records: np.ndarray) -> dict[str, float]:
-    """Metrics of one run from its (episodes, EPISODE_FIELDS) records."""
+def run_metrics(records: np.ndarray, policy_dt_s: float = SimConfig().policy_dt_s) -> dict[str, float]:
+    """Metrics of one run from its (episodes, EPISODE_FIELDS) records (steps of `policy_dt_s`)."""
     r = np.asarray(records, dtype=np.float64)
     length = r[:, FIELD["length"]].sum()
     visible = r[:, FIELD["visible_steps"]].sum()
+    losses, back = r[:, FIELD["losses"]].sum(), r[:, FIELD["reacquired"]].sum()
     out = {
         "reward": float(r[:, FIELD["reward"]].mean()),
         "episode_length": float(r[:, FIELD["length"]].mean()),
@@ -58,6 +62,9 @@ def run_metrics(records: np.ndarray) -> dict[str, float]:
         "success": float(r[:, FIELD["success_steps"]].sum() / length) if length > 0 else 0.0,
         "survival": float(r[:, FIELD["time_out"]].mean()),
         "lock": float(r[:, FIELD["locked_steps"]].sum() / visible) if visible > 0 else math.nan,
+        "reacquire_rate": float(back / losses) if losses > 0 else math.nan,
+        "reacquire_time_s": float(r[:, FIELD["reacquire_steps"]].sum() * policy_dt_s / back) if back > 0 else math.nan,
+        "losses": float(losses),
     }
     for term in REWARD_TERMS:
         out[f"term/{term}"] = float(r[:, FIELD[term]].mean())
@@ -123,7 +130,7 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
             chunks.append(rec[: min(left, batch)])
             left -= batch
             k += 1
-        m = run_metrics(np.concatenate(chunks))
+        m = run_metrics(np.concatenate(chunks), env.cfg.sim.policy_dt_s)
         per_run.append(m)
         if progress:
             print(f"  {label} run {run + 1}/{eval_cfg.runs} (seed {seed}): reward {m['reward']:.2f}, "

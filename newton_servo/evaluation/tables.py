@@ -15,6 +15,8 @@ METRIC_LABELS = {
     "success": "success",
     "survival": "survival",
     "lock": "lock",
+    "reacquire_rate": "re-acquired <= T",
+    "reacquire_time_s": "re-acquire time (s)",
 }
 
 
@@ -31,7 +33,7 @@ def fmt(mean: float, std: float, digits: int, runs=()) -> str:
 
 
 DIGITS = {"reward": 2, "episode_length": 1, "center_error": 4, "depth_error": 4, "visibility": 3, "success": 4,
-          "survival": 3, "lock": 3}
+          "survival": 3, "lock": 3, "reacquire_rate": 3, "reacquire_time_s": 2}
 
 
 def format_table(results: dict[str, dict], metrics=METRICS) -> str:

@@ -62,8 +62,8 @@ def torchscript_bytes(actor) -> bytes:
 
 
 def onnx_bytes(actor) -> bytes:
-    """rsl-rl's ONNX export (`as_onnx`, input 'obs', output 'actions', opset 18) as one self-contained file, with a
-    free batch dimension (rsl-rl's is fixed at 1) and without the exporter's doc strings and metadata (stack traces
+    """rsl-rl's ONNX export (`as_onnx`, input 'obs', output 'actions', opset 18; a recurrent actor's also takes and
+    returns its hidden state) as one self-contained file, with a free batch dimension (rsl-rl's is fixed at 1) and without the exporter's doc strings and metadata (stack traces
     with source paths, module names)."""
     model = actor.as_onnx(verbose=False).to("cpu").eval()
     registry = logging.getLogger("torch.onnx._internal.exporter._registration")
@@ -73,7 +73,7 @@ def onnx_bytes(actor) -> bytes:
         program = torch.onnx.export(
             model, model.get_dummy_inputs(), None, dynamo=True, opset_version=ONNX_OPSET, verbose=False,
             input_names=model.input_names, output_names=model.output_names,
-            dynamic_shapes=({0: torch.export.Dim("batch")},),
+            dynamic_shapes=_dynamic_batch(len(model.input_names)),
         )
     finally:
         registry.setLevel(level)
@@ -86,6 +86,13 @@ def onnx_bytes(actor) -> bytes:
     _strip_graph(proto.graph)
     onnx.checker.check_model(proto)
     return proto.SerializeToString()
+
+
+def _dynamic_batch(inputs: int) -> tuple:
+    """A free batch dimension for each input: the observation's first, a recurrent actor's hidden states' second
+    (layers, batch, size)."""
+    batch = torch.export.Dim("batch")
+    return ({0: batch},) + tuple({1: batch} for _ in range(inputs - 1))
 
 
 def _strip_graph(graph) -> None:

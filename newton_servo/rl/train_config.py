@@ -47,6 +47,12 @@ class PPOConfig:
     obs_normalization: bool = False
     cuda_graph_update: bool = True
     """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
+    rnn_type: str = ""
+    """'' (an MLP actor and critic), or 'gru' / 'lstm': rsl-rl's `RNNModel` for both, a recurrent layer before the
+    MLP (issue 27's memory policies; the update then runs as rsl-rl's, not as one graph)."""
+    rnn_hidden_dim: int = 64
+    """The recurrent layer's size."""
+    rnn_num_layers: int = 1
 
     def entropy_coef_at(self, iteration: int, total: int) -> float:
         """The entropy bonus's weight at `iteration` (0-based) of `total`: `entropy_coef`, falling linearly to 0 over
@@ -60,9 +66,13 @@ class PPOConfig:
 
     def to_rsl_rl(self, save_interval: int) -> dict:
         """rsl-rl 5.5's train config, built from a copy (rsl-rl edits the dict it gets)."""
+        if self.rnn_type not in ("", "gru", "lstm"):
+            raise ConfigError(f"ppo.rnn_type must be '', gru or lstm, got '{self.rnn_type}'")
+        rnn = {"rnn_type": self.rnn_type, "rnn_hidden_dim": self.rnn_hidden_dim,
+               "rnn_num_layers": self.rnn_num_layers} if self.rnn_type else {}
         model = lambda dims: {  # noqa: E731
-            "class_name": "MLPModel", "hidden_dims": list(dims), "activation": self.activation,
-            "obs_normalization": self.obs_normalization,
+            "class_name": "RNNModel" if rnn else "MLPModel", "hidden_dims": list(dims), "activation": self.activation,
+            "obs_normalization": self.obs_normalization, **rnn,
         }
         actor = model(self.actor_hidden_dims)
         actor["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": self.init_noise_std}

@@ -21,7 +21,7 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from newton_servo.config import POLICY_COLUMNS, ConditionsConfig, EnvConfig, TaskParams, validate_env_config
+from newton_servo.config import POLICY_COLUMNS, ConditionsConfig, ConfigError, EnvConfig, TaskParams, validate_env_config
 from newton_servo.kernels.body_state import launch_compute_body_state
 from newton_servo.kernels.dynamics import launch_apply_body_wrench, launch_process_actions
 from newton_servo.kernels.params import RuntimeParams
@@ -31,10 +31,10 @@ from newton_servo.kernels.task import (
     OBS_FULL_DIM,
     PRIVILEGED_DIM,
     launch_compute_observations,
-    launch_move_targets,
     launch_reset_envs,
 )
 from newton_servo.sim.episode_log import EpisodeLog
+from newton_servo.sim.events import Events
 from newton_servo.sim.model import ServoModel, build_servo_model
 from newton_servo.sim.perception import make_perception
 from newton_servo.sim.realism import Realism
@@ -66,6 +66,7 @@ class ServoEnv(VecEnv):
         self._build_physics()
         self._allocate_state()
         self._allocate_observations()
+        self.events = Events(self.servo, self.num_envs, self.device, self.cam_mount_b)
         self.perception = make_perception(self.servo, cfg.perception, self.num_envs, self.device)
         self.realism = Realism(cfg, self.servo, self.num_envs, self.device, self.consts, self.rng_state.numpy(),
                                self.perception)
@@ -143,6 +144,7 @@ class ServoEnv(VecEnv):
         self.obs_critic = z(n, self.num_critic_obs)  # (N, Dc)
         if self.keep_final_obs:  # (N, 12), (N, D), (N, Dc): the observation of the state before the reset
             self.obs_final = [z(n, OBS_FULL_DIM), z(n, self.num_obs), z(n, self.num_critic_obs)]
+        self.memory = (z(n, dtype=wp.vec3), z(n))  # (N, 3), (N,): the last visible observed cue, time since [s]
         self.obs_full_t = wp.to_torch(self.obs_full)
         self._obs_src = {"policy": wp.to_torch(self.obs_policy), "critic": wp.to_torch(self.obs_critic)}
         # rsl-rl keeps a reference to the observations it acted on until after the next step: alternate
@@ -198,6 +200,8 @@ class ServoEnv(VecEnv):
     def set_conditions(self, conditions: ConditionsConfig) -> None:
         """Change target motion, perturbations and focal scale (SPEC 7) without a rebuild."""
         validate_env_config(type(self.cfg)(**{**self.cfg.__dict__, "conditions": conditions}))
+        if conditions.occlusion_s > 0.0 and self.servo.occluder_body < 0:
+            raise ConfigError("conditions.occlusion_s needs an occluder: build the environment with occlusion_s > 0")
         self.conditions = conditions
         self._write_params()
         self.perception.set_focal_scale(conditions.focal_scale)
@@ -260,6 +264,8 @@ class ServoEnv(VecEnv):
         state.body_q.assign(q)
         state.body_qd.assign(qd)
         self.target_anchor_w.assign(np.asarray(target_pos_w, dtype=np.float32).reshape(n, 3))
+        self.events.restart(self.all_envs, self.params, self.consts, self.target_anchor_w, self.rng_state, state,
+                            draw=False)
         self._body_state(self.all_envs)
         self.perception.compute(state, self.body["cam_xform_w"], fresh=fresh)
         self._sense(self.all_envs)  # the sensors' history restarts at the placed state
@@ -290,7 +296,7 @@ class ServoEnv(VecEnv):
         episode records (for tests and tools that set those buffers themselves)."""
         sv, state = self.servo, self.states[0]
         launch_compute_rewards(state, sv.bodies_per_world, sv.drone_body, self.body, self.perception.cue,
-                               self.perception.on_target, self.consts, self.episode_length, self.ep_acc, self.episodes_done, self.reward, self.terms, self.done,
+                               self.perception.on_target, self.params, self.consts, self.episode_length, self.ep_acc, self.episodes_done, self.reward, self.terms, self.done,
                                self.time_out, self.ep_last, self.ep_first, self.episode_log.step_log)
         self.episode_log.summarise()
 
@@ -322,15 +328,14 @@ class ServoEnv(VecEnv):
 
     def _after_physics(self) -> None:
         """Target motion, body state, cue, rewards and dones, resets, observations."""
-        state, sv = self.states[0], self.servo
-        launch_move_targets(self.target_anchor_w, self.episode_length, self.params, self.consts, sv.bodies_per_world,
-                            sv.target_body, state)
+        state = self.states[0]
+        self.events.move(self.target_anchor_w, self.episode_length, self.params, self.consts, state)
         self._body_state(self.all_envs)
         self.perception.compute(state, self.body["cam_xform_w"])
         self.compute_rewards()
         self._sense()  # every environment's sensors take this step's sample
         if self.keep_final_obs:
-            self._observe(*self.obs_final)
+            self._observe(*self.obs_final, commit=False)
         self._reset_done()
         self.perception.compute(state, self.body["cam_xform_w"], self.reset_mask, fresh=True)
         self._sense(self.reset_mask)  # a reset environment's sensors start again at its new state
@@ -343,6 +348,7 @@ class ServoEnv(VecEnv):
                           self.rng_state, state, self.smoothed, self.ep_acc, self.episode_length, self.target_anchor_w,
                           self.reset_mask)
         self.realism.on_reset(self.reset_mask, self.rng_state)
+        self.events.restart(self.reset_mask, self.params, self.consts, self.target_anchor_w, self.rng_state, state)
         self._body_state(self.reset_mask)
 
     def _body_state(self, env_mask) -> None:
@@ -357,12 +363,12 @@ class ServoEnv(VecEnv):
         """The sensors (with realism on): advance every environment one step, or refill those of `reset_mask`."""
         self.realism.sense(self.body, self.perception.cue, self.episode_length, self.rng_state, reset_mask)
 
-    def _observe(self, obs_full=None, obs_policy=None, obs_critic=None) -> None:
+    def _observe(self, obs_full=None, obs_policy=None, obs_critic=None, commit: bool = True) -> None:
         """Observations of the current state (as sensed, with realism on) into the given buffers (default: the step's
-        outputs)."""
+        outputs); `commit` False leaves the cue memory as it was."""
         body, cue = self.realism.observed(self.body, self.perception.cue)
-        launch_compute_observations(body, cue, self.params, self.consts, self.policy_columns,
-                                    self.rng_state, self.obs_full if obs_full is None else obs_full,
+        launch_compute_observations(body, cue, self.params, self.consts, self.policy_columns, self.episode_length,
+                                    commit, self.rng_state, self.memory, self.obs_full if obs_full is None else obs_full,
                                     self.obs_policy if obs_policy is None else obs_policy,
                                     self.obs_critic if obs_critic is None else obs_critic)
 
@@ -397,7 +403,7 @@ class ServoEnv(VecEnv):
         return wp.is_mempool_enabled(wp.get_device(self.device))
 
     def _write_params(self) -> None:
-        self.params.assign([make_runtime_params(self.task_params, self.conditions)])
+        self.params.assign([make_runtime_params(self.task_params, self.conditions, self.cfg.sim.policy_dt_s)])
 
     @property
     def hover_action(self) -> float:

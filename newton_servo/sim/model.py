@@ -14,9 +14,10 @@ import newton
 import numpy as np
 import warp as wp
 
-from newton_servo.config import DEFAULT_SCENE, EnvConfig, PerceptionConfig, file_sha256
+from newton_servo.config import DEFAULT_SCENE, OCCLUDER_RADIUS_SCALE, EnvConfig, PerceptionConfig, file_sha256
 from newton_servo.kernels.cues import color_matches_target
 from newton_servo.kernels.rasterize import PRIM_BOX, PRIM_PLANE, PRIM_SPHERE
+from newton_servo.sim.distractors import MoverInfo, read_movers
 from newton_servo.sim.scene import SceneError, SceneInfo, ensure_default_scene, open_stage, read_scene
 
 _PRIM_OF_GEO = {
@@ -67,6 +68,10 @@ class ServoModel:
     prims: PrimitiveTable
     camera_shape_ids: np.ndarray
     """Per-world shape indices excluded from camera views (the drone's own airframe)."""
+    movers: tuple[MoverInfo, ...] = ()
+    """The scene's moving distractors (`newton_servo.sim.distractors`)."""
+    occluder_body: int = -1
+    """The occluder's body index within a world (`ConditionsConfig.occlusion_s`), -1 without one."""
 
 
 def _body_index(path_body_map: dict, prim_path: str, what: str, scene_path: str) -> int:
@@ -88,13 +93,16 @@ def build_servo_model(cfg: EnvConfig, num_worlds: int | None = None, requires_gr
     info = read_scene(usd_path, scene_cfg.drone_prim, scene_cfg.camera_prim, scene_cfg.target_prim)
     num_worlds = cfg.num_envs if num_worlds is None else num_worlds
     proto = newton.ModelBuilder()
-    result = proto.add_usd(open_stage(usd_path))
+    stage = open_stage(usd_path)
+    result = proto.add_usd(stage)
     drone, target = _vehicle_and_target(proto, result["path_body_map"], cfg)
+    movers = read_movers(stage, result["path_body_map"], scene_cfg.target_prim, scene_cfg.usd_path)
     mass = float(proto.body_mass[drone])
     inertia = np.array(proto.body_inertia[drone], dtype=np.float64).reshape(3, 3)
     if mass <= 0.0 or np.any(np.diag(inertia) <= 0.0):
         raise SceneError(f"{scene_cfg.usd_path}: drone {scene_cfg.drone_prim} needs a positive mass and inertia")
     target_color, target_radius, target_is_sphere = _target_look(proto, target, cfg)
+    occluder = _add_occluder(proto, target_radius, cfg) if cfg.conditions.occlusion_s > 0.0 else -1
     prims, own = _primitive_table(proto, drone, target, target_color, cfg)
     builder = newton.ModelBuilder()
     builder.replicate(proto, num_worlds)
@@ -113,7 +121,19 @@ def build_servo_model(cfg: EnvConfig, num_worlds: int | None = None, requires_gr
         target_is_sphere=target_is_sphere,
         prims=prims,
         camera_shape_ids=np.array(own, dtype=np.int64),
+        movers=tuple(movers),
+        occluder_body=occluder,
     )
+
+
+def _add_occluder(proto, target_radius_m: float, cfg: EnvConfig) -> int:
+    """A kinematic grey sphere that covers the largest target halfway along the line of sight, parked out of view;
+    its body index."""
+    largest = target_radius_m * max(1.0, float(cfg.randomization.target_radius_scale[1]))
+    body = proto.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, -100.0), wp.quat_identity()), is_kinematic=True,
+                          label="occluder")
+    proto.add_shape_sphere(body, radius=OCCLUDER_RADIUS_SCALE * largest, color=(0.5, 0.5, 0.5), label="occluder")
+    return body
 
 
 def _vehicle_and_target(proto, bodies: dict, cfg: EnvConfig) -> tuple[int, int]:

@@ -11,7 +11,8 @@ Layout of a newton-servo scene (Z-up, metres):
     /World/Drone/Camera         UsdGeom.Camera looking along body +x, `newton_servo:resolution`
     /World/Target               kinematic rigid body (a static shape could not move)
     /World/Target/Geom          Sphere or Cube with displayColor
-    /World/Distractors/<name>   optional static coloured Sphere or Cube
+    /World/Distractors/<name>   optional coloured Sphere or Cube: static; or a kinematic body (Xform with
+                                RigidBodyAPI, its Geom child) with `MOTION_ATTRS`, a moving distractor
 
 The USD camera looks along its local -Z with +Y up; the mount rotates that onto the body's +x
 (forward) with +Y on body +z (up), then pitches it by the mount pitch (positive looks up).
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from newton_servo.runio import atomic_write_bytes
+from newton_servo.sim.distractors import DistractorSpec, define_distractor  # noqa: F401 (re-exported)
 
 RESOLUTION_ATTR = "newton_servo:resolution"
 THRUST_TO_WEIGHT_ATTR = "newton_servo:thrustToWeight"
@@ -42,19 +44,6 @@ CAMERA_BASE_QUAT_WXYZ = (0.5, 0.5, -0.5, -0.5)
 
 class SceneError(ValueError):
     """A scene file that is not a usable newton-servo scene; the message names the problem."""
-
-
-@dataclass(frozen=True)
-class DistractorSpec:
-    """A static coloured shape (an occluder or a decoy)."""
-
-    name: str
-    shape: str = "box"
-    """`box` or `sphere`."""
-    size_m: float = 0.3
-    """Edge length of a box or radius of a sphere [m]."""
-    position_m: tuple[float, float, float] = (3.0, 0.6, 1.5)
-    color: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -238,8 +227,7 @@ def author_scene(spec: SceneSpec, path: str | pathlib.Path) -> pathlib.Path:
     define_shape(stage, "/World/Target/Geom", spec.target_shape, size, spec.target_color)
 
     for d in spec.distractors:
-        geom = define_shape(stage, f"/World/Distractors/{d.name}", d.shape, d.size_m, d.color)
-        geom.AddTranslateOp().Set(Gf.Vec3d(*d.position_m))
+        define_distractor(stage, d)
     stage.GetRootLayer().Export(str(path))
     return path
 

@@ -14,9 +14,10 @@ import tempfile
 
 import numpy as np
 
-from newton_servo.config import PerceptionConfig
+from newton_servo.config import MotionMode, PerceptionConfig, choices
 from newton_servo.kernels.cues import color_matches_target
 from newton_servo.runio import atomic_write_bytes
+from newton_servo.sim.distractors import MOTION_ATTRS
 from newton_servo.sim.scene import (
     RESOLUTION_ATTR,
     ROTOR_ATTRS,
@@ -24,6 +25,7 @@ from newton_servo.sim.scene import (
     DistractorSpec,
     SceneError,
     camera_mount_quat_wxyz,
+    define_distractor,
     define_shape,
     open_stage,
     read_rotors,
@@ -35,6 +37,7 @@ NAMED_COLORS = {
     "cyan": (0.0, 1.0, 1.0), "magenta": (1.0, 0.0, 1.0), "orange": (1.0, 0.5, 0.0), "purple": (0.5, 0.0, 1.0),
     "white": (1.0, 1.0, 1.0), "grey": (0.5, 0.5, 0.5), "gray": (0.5, 0.5, 0.5), "black": (0.0, 0.0, 0.0),
 }
+MOTION_MODES = choices(MotionMode)
 DRONE, CAMERA, TARGET, DISTRACTORS = "/World/Drone", "/World/Drone/Camera", "/World/Target", "/World/Distractors"
 ROTOR_KEYS = {
     "vehicle.arm_length": "arm_length_m", "vehicle.torque_to_thrust": "torque_to_thrust_m",
@@ -133,11 +136,13 @@ def scene_parameters(path) -> dict:
     root = stage.GetPrimAtPath(DISTRACTORS)
     if root and root.IsValid():
         for child in root.GetChildren():
-            if child.IsA(UsdGeom.Sphere) or child.IsA(UsdGeom.Cube):
-                dshape, dsize, dcolor = _shape_info(child)
+            geoms = [child] if child.IsA(UsdGeom.Sphere) or child.IsA(UsdGeom.Cube) else [
+                g for g in child.GetChildren() if g.IsA(UsdGeom.Sphere) or g.IsA(UsdGeom.Cube)]
+            if geoms:
+                dshape, dsize, dcolor = _shape_info(geoms[0])
                 dpos = _translate_op(child).Get()
                 distractors.append({"name": child.GetName(), "shape": dshape, "size_m": dsize, "color": list(dcolor),
-                                    "position_m": [float(x) for x in (dpos or (0, 0, 0))]})
+                                    "position_m": [float(x) for x in (dpos or (0, 0, 0))], **distractor_motion(child)})
     return {
         "file": str(path),
         "vehicle": {"mass_kg": float(mass.GetMassAttr().Get()),
@@ -152,6 +157,18 @@ def scene_parameters(path) -> dict:
                    "position_m": [float(x) for x in (pos or (0, 0, 0))]},
         "distractors": distractors,
     }
+
+
+def distractor_motion(prim) -> dict:
+    """A distractor prim's motion (`MOTION_ATTRS`): {} for a static shape."""
+    attr = prim.GetAttribute(MOTION_ATTRS["motion"])
+    if not attr or attr.Get() is None:
+        return {}
+    out = {"motion": str(attr.Get())}
+    for key in ("motion_freq_hz", "amplitude_m"):
+        a = prim.GetAttribute(MOTION_ATTRS[key])
+        out[key] = float(a.Get()) if a and a.Get() is not None else getattr(DistractorSpec, key)
+    return out
 
 
 def _rotate(q_wxyz, v):
@@ -233,8 +250,6 @@ def apply_edit(stage, key: str, value: str) -> None:
 
 
 def add_distractor(stage, d: DistractorSpec) -> None:
-    from pxr import Gf  # noqa: PLC0415 (defers pxr)
-
     if not d.name.isidentifier():
         raise SceneError(f"distractor name '{d.name}' must be a plain identifier (letters, digits, _)")
     path = f"{DISTRACTORS}/{d.name}"
@@ -242,8 +257,11 @@ def add_distractor(stage, d: DistractorSpec) -> None:
         raise SceneError(f"the scene already has a distractor {path}")
     if not d.size_m > 0.0:
         raise SceneError(f"distractor size must be positive, got {d.size_m}")
-    geom = define_shape(stage, path, d.shape, d.size_m, d.color)
-    geom.AddTranslateOp().Set(Gf.Vec3d(*d.position_m))
+    if d.motion is not None and d.motion not in MOTION_MODES:
+        raise SceneError(f"distractor motion must be one of {', '.join(MOTION_MODES)}, got '{d.motion}'")
+    if not (d.motion_freq_hz >= 0.0 and d.amplitude_m >= 0.0):
+        raise SceneError("a distractor's motion frequency and amplitude must be >= 0")
+    define_distractor(stage, d)
 
 
 def remove_distractor(stage, name: str) -> None:

@@ -36,8 +36,19 @@ def make_task_consts(cfg: EnvConfig, servo: ServoModel) -> TaskConsts:
                        derived={"max_thrust_n": servo.scene.thrust_to_weight * servo.mass_kg * servo.gravity_mps2})
 
 
-def make_runtime_params(task: TaskParams, conditions: ConditionsConfig) -> RuntimeParams:
-    """What a curriculum or an evaluation condition may change between steps."""
+def make_runtime_params(task: TaskParams, conditions: ConditionsConfig, policy_dt_s: float) -> RuntimeParams:
+    """What a curriculum or an evaluation condition may change between steps (durations in policy steps of
+    `policy_dt_s`)."""
+    c = conditions
     return fill_struct(RuntimeParams, task, conditions,
-                       derived={"motion": MOTION_CODES[conditions.motion],
-                                "motion_omega_rad_s": 2.0 * math.pi * conditions.motion_freq_hz})
+                       derived={"motion": MOTION_CODES[c.motion],
+                                "motion_omega_rad_s": 2.0 * math.pi * c.motion_freq_hz,
+                                "jump_angle_min_rad": math.radians(c.jump_angle_deg[0]),
+                                "jump_angle_max_rad": math.radians(c.jump_angle_deg[1]),
+                                "jump_time_min_s": c.jump_time_s[0], "jump_time_max_s": c.jump_time_s[1],
+                                "evasive_height_min_m": c.evasive_height_m[0],
+                                "evasive_height_max_m": c.evasive_height_m[1],
+                                "occlusion_steps": int(round(c.occlusion_s / policy_dt_s)),
+                                "occlusion_time_min_s": c.occlusion_time_s[0],
+                                "occlusion_time_max_s": c.occlusion_time_s[1],
+                                "reacquire_window_steps": max(1, int(round(c.reacquire_window_s / policy_dt_s)))})

@@ -167,4 +167,4 @@ def test_cpu_evaluation_is_deterministic():
     ecfg = EvalConfig(episodes=20, runs=2, seed=5)
     a = evaluate_agent(lambda env: make_classical("classical3d", env), cfg, ecfg, progress=False)["metrics"]
     b = evaluate_agent(lambda env: make_classical("classical3d", env), cfg, ecfg, progress=False)["metrics"]
-    assert a == b
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # NaN (no target loss) equals NaN here

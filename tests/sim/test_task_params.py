@@ -22,7 +22,7 @@ def test_every_field_comes_from_the_config_by_name():
     assert consts.depth_range_m == cfg.perception.depth_range_m
     task = TaskParams(action_limit=0.5, smoothing_alpha=0.25)
     cond = ConditionsConfig(motion="helix", motion_freq_hz=0.5, cue_noise_std=0.125)
-    p = make_runtime_params(task, cond)
+    p = make_runtime_params(task, cond, 0.02)
     assert (p.action_limit, p.smoothing_alpha, p.cue_noise_std) == (0.5, 0.25, 0.125)
     assert p.motion == MOTION_CODES["helix"] and p.motion_omega_rad_s == pytest.approx(math.pi)
 
