@@ -130,7 +130,7 @@ def evaluate_agent(make_agent, env_cfg: EnvConfig, eval_cfg: EvalConfig, label: 
             chunks.append(rec[: min(left, batch)])
             left -= batch
             k += 1
-        m = run_metrics(np.concatenate(chunks), env.cfg.sim.policy_dt_s)
+        m = run_metrics(np.concatenate(chunks), env_cfg.sim.policy_dt_s)
         per_run.append(m)
         if progress:
             print(f"  {label} run {run + 1}/{eval_cfg.runs} (seed {seed}): reward {m['reward']:.2f}, "

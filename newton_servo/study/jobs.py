@@ -28,8 +28,9 @@ from newton_servo.rl.train_config import PPOConfig
 from newton_servo.runio import RunError
 
 CURRICULA = choices(CurriculumKind)
-ABLATIONS = choices(ObsVariant)
 OBS_TITLES = {"full": "Full", "no_depth": "No Depth", "no_proprio": "No Proprioception", "state_only": "State Only"}
+ABLATIONS = tuple(v for v in choices(ObsVariant) if v in OBS_TITLES)
+"""The paper's observation ablation (SPEC 3's four variants; issue 27's `memory` is not one of them)."""
 CONDITIONS: dict[str, ConditionsConfig] = {
     "static": ConditionsConfig(),
     "lateral": ConditionsConfig(motion="lateral"),

@@ -39,7 +39,7 @@ def reset_seeds(cfg: StudyConfig, job: EvalJob, monkeypatch) -> list[list[int]]:
             pass
 
     monkeypatch.setattr(protocol, "rollout_first_episodes", rollout)
-    monkeypatch.setattr(protocol, "run_metrics", lambda records: {})
+    monkeypatch.setattr(protocol, "run_metrics", lambda records, *dt: {})
     monkeypatch.setattr(protocol, "summarise", lambda per_run: {})
     protocol.evaluate_agent(lambda env: None, EnvConfig(device="cpu"), ecfg, progress=False, env=Env())
     chunks = -(-cfg.episodes // batch)
