@@ -30,13 +30,13 @@ def test_trace_replays_bit_for_bit(name):
 def test_fixture_run_evaluates_to_its_recorded_numbers():
     """To 1e-4 (relative): the environment replays bit for bit (the traces above), but torch's CPU matrix kernels
     round the policy's last bits differently from one CPU make to another (Intel, AMD), and the metrics sum them.
-    `lock` (issue 27) was added to the recorded numbers later, from an AMD machine."""
+    `lock` and the re-acquisition metrics (issue 27; NaN without a re-acquisition) were added later, from an AMD machine."""
     got, want = run_eval(), NUMBERS["run_eval"]
     assert got.keys() == want.keys()
     for name, stats in want.items():
         assert got[name].keys() == stats.keys(), name
         for key, value in stats.items():
-            assert got[name][key] == pytest.approx(value, rel=1e-4, abs=1e-7), (name, key)  # seen: 1.2e-5
+            assert got[name][key] == pytest.approx(value, rel=1e-4, abs=1e-7, nan_ok=True), (name, key)  # seen: 1.2e-5
 
 
 def test_tuners_give_their_recorded_numbers():
