@@ -120,6 +120,23 @@ def finalize_cues(
 
 
 @wp.kernel
+def write_target_mask(
+    color: wp.array3d[wp.uint32],
+    target_hue_deg: float,
+    hue_tol_deg: float,
+    min_chroma: float,
+    # outputs
+    image: wp.array4d[wp.float32],
+):
+    """The target-colour mask as an image (N, 1, H, W) of 0 / 1, for a policy that sees pixels (issue 27's CNN)."""
+    env, j, i = wp.tid()
+    m = float(0.0)
+    if matches_target(color[env, j, i], target_hue_deg, hue_tol_deg, min_chroma):
+        m = 1.0
+    image[env, 0, j, i] = m
+
+
+@wp.kernel
 def mark_cues_on_target(
     cue: wp.array[wp.vec4],
     cam_xform_w: wp.array[wp.transform],
@@ -168,6 +185,12 @@ def launch_mark_cues_on_target(cue, cam_xform_w, body_q, bodies_per_world: int, 
               inputs=[cue, cam_xform_w, body_q, int(bodies_per_world), int(target_body), intrinsics, target_scale,
                       float(target_radius_m), env_mask, int(width), int(height)],
               outputs=[on_target], device=cue.device)
+
+
+def launch_write_target_mask(color, target_hue_deg, pcfg, image) -> None:
+    """Launcher of `write_target_mask` over every pixel of every environment."""
+    wp.launch(write_target_mask, dim=color.shape, inputs=[color, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
+                                                         float(pcfg.min_chroma)], outputs=[image], device=color.device)
 
 
 def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, moments, cue, pixel_count):

@@ -51,6 +51,16 @@ def mover_of(k: int, p: RuntimeParams, target_body: int, movers: wp.array[Mover]
 
 
 @wp.func
+def place_on_path(m: Mover, start: wp.vec3, t: float, b: int, body_q: wp.array[wp.transform],
+                  body_qd: wp.array[wp.spatial_vector]):
+    """Body `b` where mover `m`'s periodic path from `start` is at time t [s], with the path's velocity."""
+    off = path_offset(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m, m.vertical_m, t)
+    body_q[b] = wp.transform(start + off, wp.quat_identity())
+    body_qd[b] = wp.spatial_vector(path_velocity(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m, m.vertical_m, t),
+                                   wp.vec3(0.0, 0.0, 0.0))
+
+
+@wp.func
 def camera_position_w(drone: wp.transform, cam_mount_b: wp.transform) -> wp.vec3:
     return wp.transform_get_translation(wp.transform_multiply(drone, cam_mount_b))
 
@@ -141,10 +151,7 @@ def move_bodies(
         body_q[b] = wp.transform(x, wp.quat_identity())
         body_qd[b] = wp.spatial_vector(v, wp.vec3(0.0))
     else:
-        off = path_offset(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m, m.vertical_m, t)
-        body_q[b] = wp.transform(target_anchor_w[env] + m.offset_m + off, wp.quat_identity())
-        body_qd[b] = wp.spatial_vector(path_velocity(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m, m.vertical_m,
-                                                     t), wp.vec3(0.0, 0.0, 0.0))
+        place_on_path(m, target_anchor_w[env] + m.offset_m, t, b, body_q, body_qd)
 
 
 @wp.kernel
@@ -181,12 +188,8 @@ def restart_events(
         x = target_anchor_w[env] + m.offset_m
         pos[env, k] = x
         vel[env, k] = wp.vec3(0.0, 0.0, 0.0)
-        if k > 0:
-            b = env * bodies_per_world + m.body
-            off = path_offset(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m, m.vertical_m, 0.0)
-            body_q[b] = wp.transform(x + off, wp.quat_identity())
-            body_qd[b] = wp.spatial_vector(path_velocity(m.motion, m.omega_rad_s, m.lateral_m, m.depth_m,
-                                                         m.vertical_m, 0.0), wp.vec3(0.0, 0.0, 0.0))
+        if k > 0:  # the target's start is reset_envs'
+            place_on_path(m, x, 0.0, env * bodies_per_world + m.body, body_q, body_qd)
         if draw != 0:
             jump_step[env, k] = -1
             if m.motion == MOTION_JUMP:

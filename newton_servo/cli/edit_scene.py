@@ -124,8 +124,10 @@ def main(argv: list[str]) -> int:
     elif args.command == "clutter":
         params = scene_parameters(args.path)
         taken = {d["name"] for d in params["distractors"]}
-        prefix = next(f"clutter{i or ''}" for i in range(1000) if not any(n.startswith(f"clutter{i or ''}_")
-                                                                           for n in taken))
+        prefix, k = "clutter", 1
+        while any(n.startswith(f"{prefix}_") for n in taken):  # a later batch: clutter2_000, ...
+            k += 1
+            prefix = f"clutter{k}"
         items = make_clutter(args.count, args.seed, params["target"]["color"], prefix=prefix)
         out = edit_scene(args.path, lambda st: [add_distractor(st, d) for d in items], usd_out(args.out))
         print(f"wrote {out}: added {len(items)} clutter objects ({prefix}_000..., seed {args.seed})")

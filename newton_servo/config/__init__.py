@@ -33,7 +33,7 @@ from newton_servo.config.realism import (
 from newton_servo.config.scene import DEFAULT_SCENE, REPO_ROOT, SceneConfig, file_sha256  # noqa: F401 (re-exported)
 from newton_servo.kernels.records import MEMORY, OBSERVATION
 
-ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only", "memory"]
+ObsVariant = Literal["full", "no_depth", "no_proprio", "state_only", "memory", "mask"]
 PerceptionMode = Literal["rasterised", "raytraced"]
 BlobRule = Literal["merged", "largest", "nearest"]
 CurriculumKind = Literal["direct", "visual", "dynamics", "joint"]
@@ -49,12 +49,16 @@ POLICY_COLUMNS: dict[str, tuple[int, ...]] = {
         ("no_proprio", lambda name: name in _CUE),
         ("state_only", lambda name: name not in _CUE and name not in _MEMORY),
         ("memory", lambda name: True),
+        ("mask", lambda name: name not in _CUE and name not in _MEMORY),
     )
 }
 """Which of the observation entries [v_b, omega_b, g_b, u, v, d] (`kernels.records.OBSERVATION`, SPEC 3) and the
-memory after them [seen, last u, v, d, time since seen] (`kernels.records.MEMORY`, issue 27) each variant keeps."""
+memory after them [seen, last u, v, d, time since seen] (`kernels.records.MEMORY`, issue 27) each variant keeps.
+`mask` keeps the proprioception and sees the target-colour mask as an image beside it (`IMAGE_VARIANTS`)."""
 OBS_DIMS: dict[str, int] = {variant: len(cols) for variant, cols in POLICY_COLUMNS.items()}
-"""Policy observation size per variant: 12, 11, 3, 9, 17."""
+"""Policy observation size per variant (the 1-D part): 12, 11, 3, 9, 17, 9."""
+IMAGE_VARIANTS = frozenset({"mask"})
+"""Variants whose policy also sees the (1, H, W) target mask (the observation group `image`) through a CNN."""
 
 CPU_NUM_ENVS = 1024
 """Environments of a training run on a CPU (the main job, the study, the sweeps)."""

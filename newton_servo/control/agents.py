@@ -29,17 +29,26 @@ class PolicyAgent:
         self.obs = meta["obs"]
         self.num_obs = int(meta["num_obs"])
         ppo = meta["train"]["ppo"]
-        from rsl_rl.models import MLPModel, RNNModel  # noqa: PLC0415 (defers rsl-rl, seconds to import)
+        from rsl_rl.models import CNNModel, MLPModel, RNNModel  # noqa: PLC0415 (defers rsl-rl, seconds to import)
 
-        dummy = TensorDict({"policy": torch.zeros(1, self.num_obs, device=device)}, batch_size=[1])
-        rnn = {"rnn_type": ppo["rnn_type"], "rnn_hidden_dim": int(ppo["rnn_hidden_dim"]),
-               "rnn_num_layers": int(ppo["rnn_num_layers"])} if ppo.get("rnn_type") else {}
-        self.actor = (RNNModel if rnn else MLPModel)(
-            dummy, {"actor": ["policy"]}, "actor", 4, hidden_dims=list(ppo["actor_hidden_dims"]),
-            activation=ppo["activation"], obs_normalization=ppo["obs_normalization"],
-            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]}, **rnn,
+        groups = {"policy": torch.zeros(1, self.num_obs, device=device)}
+        extra, cls = {}, MLPModel
+        if ppo.get("rnn_type"):
+            extra, cls = {"rnn_type": ppo["rnn_type"], "rnn_hidden_dim": int(ppo["rnn_hidden_dim"]),
+                          "rnn_num_layers": int(ppo["rnn_num_layers"])}, RNNModel
+        if "image_shape" in meta:  # a pixel policy: the same CNN settings as PPOConfig.cnn_cfg
+            groups["image"] = torch.zeros(1, *meta["image_shape"], device=device)
+            cnn = {"output_channels": list(ppo["cnn_channels"]), "kernel_size": list(ppo["cnn_kernels"]),
+                   "stride": list(ppo["cnn_strides"]), "activation": ppo["activation"], "flatten": True}
+            extra, cls = {"cnn_cfg": cnn}, CNNModel
+        self.actor = cls(
+            TensorDict(groups, batch_size=[1]), {"actor": list(groups)}, "actor", 4,
+            hidden_dims=list(ppo["actor_hidden_dims"]), activation=ppo["activation"],
+            obs_normalization=ppo["obs_normalization"],
+            distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo["init_noise_std"]}, **extra,
         ).to(device)
-        self.recurrent = bool(rnn)
+        self.recurrent = cls is RNNModel
+
         try:
             self.actor.load_state_dict(data["actor_state_dict"])
         except RuntimeError:

@@ -8,6 +8,7 @@ left out, so that a file says nothing of the machine it was made on.
 
 from __future__ import annotations
 
+import inspect
 import io
 import logging
 import pathlib
@@ -69,11 +70,12 @@ def onnx_bytes(actor) -> bytes:
     registry = logging.getLogger("torch.onnx._internal.exporter._registration")
     level = registry.level
     registry.setLevel(logging.ERROR)  # its 'torchvision is not installed' lines concern ops a policy has none of
+    dummy = model.get_dummy_inputs()
     try:
         program = torch.onnx.export(
-            model, model.get_dummy_inputs(), None, dynamo=True, opset_version=ONNX_OPSET, verbose=False,
+            model, dummy, None, dynamo=True, opset_version=ONNX_OPSET, verbose=False,
             input_names=model.input_names, output_names=model.output_names,
-            dynamic_shapes=_dynamic_batch(len(model.input_names)),
+            dynamic_shapes=_dynamic_batch(model, dummy, actor.is_recurrent),
         )
     finally:
         registry.setLevel(level)
@@ -88,11 +90,17 @@ def onnx_bytes(actor) -> bytes:
     return proto.SerializeToString()
 
 
-def _dynamic_batch(inputs: int) -> tuple:
-    """A free batch dimension for each input: the observation's first, a recurrent actor's hidden states' second
-    (layers, batch, size)."""
+def _dynamic_batch(model, inputs: tuple, recurrent: bool) -> tuple:
+    """A free batch dimension for each of the dummy `inputs`, laid out as `model.forward`'s parameters (a pixel
+    policy's images come as its *args): the first of the observation and of the images, the second of a recurrent
+    actor's hidden state (layers, batch, size)."""
     batch = torch.export.Dim("batch")
-    return ({0: batch},) + tuple({1: batch} for _ in range(inputs - 1))
+    spec = [{1 if recurrent and i > 0 else 0: batch} for i in range(len(inputs))]
+    params = list(inspect.signature(model.forward).parameters.values())
+    if params and params[-1].kind is inspect.Parameter.VAR_POSITIONAL:
+        fixed = len(params) - 1
+        return (*spec[:fixed], tuple(spec[fixed:]))
+    return tuple(spec)
 
 
 def _strip_graph(graph) -> None:

@@ -130,7 +130,9 @@ def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quie
     env = ServoEnv(dataclasses.replace(cfg.env, seed=seed))
     meta = {"train": to_dict(recorded_config(cfg, run_dir)), "obs": cfg.env.obs, "num_obs": env.num_obs, "num_critic_obs": env.num_critic_obs,
             **budget_record(cfg, world), "rank_seeds": [rank_seed(cfg.seed, r) for r in range(world)]}
-    rsl_cfg = cfg.ppo.to_rsl_rl(cfg.save_interval)
+    if env.image is not None:
+        meta["image_shape"] = list(env.image.shape[1:])  # (1, H, W)
+    rsl_cfg = cfg.ppo.to_rsl_rl(cfg.save_interval, image=env.image is not None)
     rsl_cfg["run_name"] = run_dir.name
     stdout = sys.stdout
     if quiet:

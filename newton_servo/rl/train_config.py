@@ -53,6 +53,13 @@ class PPOConfig:
     rnn_hidden_dim: int = 64
     """The recurrent layer's size."""
     rnn_num_layers: int = 1
+    cnn_channels: tuple[int, ...] = (8, 16)
+    """A pixel policy's (`--obs mask`) convolutions: rsl-rl's `CNNModel` for the actor, its output channels..."""
+    cnn_kernels: tuple[int, ...] = (5, 3)
+    """...kernel sizes..."""
+    cnn_strides: tuple[int, ...] = (2, 2)
+    """...and strides; its flattened features join the proprioception before the MLP (the critic stays the MLP on
+    the 1-D privileged observation)."""
 
     def entropy_coef_at(self, iteration: int, total: int) -> float:
         """The entropy bonus's weight at `iteration` (0-based) of `total`: `entropy_coef`, falling linearly to 0 over
@@ -64,8 +71,14 @@ class PPOConfig:
             return self.entropy_coef
         return self.entropy_coef * max(0.0, (total - 1 - iteration) / max(total - 1 - start, 1e-9))
 
-    def to_rsl_rl(self, save_interval: int) -> dict:
-        """rsl-rl 5.5's train config, built from a copy (rsl-rl edits the dict it gets)."""
+    def cnn_cfg(self) -> dict:
+        """rsl-rl's `CNN` settings of a pixel policy."""
+        return {"output_channels": list(self.cnn_channels), "kernel_size": list(self.cnn_kernels),
+                "stride": list(self.cnn_strides), "activation": self.activation, "flatten": True}
+
+    def to_rsl_rl(self, save_interval: int, image: bool = False) -> dict:
+        """rsl-rl 5.5's train config, built from a copy (rsl-rl edits the dict it gets); `image`: the actor also sees
+        the observation group `image` through a CNN."""
         if self.rnn_type not in ("", "gru", "lstm"):
             raise ConfigError(f"ppo.rnn_type must be '', gru or lstm, got '{self.rnn_type}'")
         rnn = {"rnn_type": self.rnn_type, "rnn_hidden_dim": self.rnn_hidden_dim,
@@ -76,10 +89,14 @@ class PPOConfig:
         }
         actor = model(self.actor_hidden_dims)
         actor["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": self.init_noise_std}
+        if image:
+            if rnn:
+                raise ConfigError("a pixel policy (--obs mask) with ppo.rnn_type is not supported")
+            actor.update(class_name="CNNModel", cnn_cfg=self.cnn_cfg())
         return {
             "num_steps_per_env": self.num_steps_per_env,
             "save_interval": save_interval,
-            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "obs_groups": {"actor": ["policy", "image"] if image else ["policy"], "critic": ["critic"]},
             "actor": actor,
             "critic": model(self.critic_hidden_dims),
             "algorithm": {

@@ -120,6 +120,19 @@ HELIX_PROPORTIONS = (1.0, 0.45 / 0.6, 0.35 / 0.6)
 """A moving distractor's helix amplitudes over its lateral amplitude (the default target helix's proportions)."""
 
 
+def distractor_motion(prim) -> dict:
+    """A distractor prim's motion, frequency and amplitude (`MOTION_ATTRS`; a missing number: its DistractorSpec
+    default); {} for a static shape."""
+    attr = prim.GetAttribute(MOTION_ATTRS["motion"])
+    if not attr or attr.Get() is None:
+        return {}
+    out = {"motion": str(attr.Get())}
+    for key in ("motion_freq_hz", "amplitude_m"):
+        a = prim.GetAttribute(MOTION_ATTRS[key])
+        out[key] = float(a.Get()) if a and a.Get() is not None else getattr(DistractorSpec, key)
+    return out
+
+
 def read_movers(stage, bodies: dict, target_prim: str, path) -> list[MoverInfo]:
     """The moving distractors of an open stage (prims with `MOTION_ATTRS` under /World/Distractors), with the body
     index Newton gave each (`bodies`: prim path -> body index)."""
@@ -132,22 +145,19 @@ def read_movers(stage, bodies: dict, target_prim: str, path) -> list[MoverInfo]:
     if not root or not root.IsValid():
         return []
     time = Usd.TimeCode.Default()
-    target_w = UsdGeom.Xformable(stage.GetPrimAtPath(target_prim)).ComputeLocalToWorldTransform(time).ExtractTranslation()
+    target = UsdGeom.Xformable(stage.GetPrimAtPath(target_prim))
+    target_w = target.ComputeLocalToWorldTransform(time).ExtractTranslation()
     out = []
     for prim in root.GetChildren():
-        attr = prim.GetAttribute(MOTION_ATTRS["motion"])
-        if not attr or attr.Get() is None:
+        values = distractor_motion(prim)
+        if not values:
             continue
-        motion, name = str(attr.Get()), str(prim.GetPath())
+        motion, name = values["motion"], str(prim.GetPath())
         if motion not in MOTION_CODES:
             raise SceneError(f"{path}: distractor {name} has motion '{motion}' (use {', '.join(MOTION_CODES)})")
         if name not in bodies:
             raise SceneError(f"{path}: Newton imported no body for the moving distractor {name} (it needs a "
                              "kinematic RigidBodyAPI)")
-        values = {}
-        for key in ("motion_freq_hz", "amplitude_m"):
-            a = prim.GetAttribute(MOTION_ATTRS[key])
-            values[key] = float(a.Get()) if a and a.Get() is not None else getattr(DistractorSpec, key)
         at = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time).ExtractTranslation()
         amp = values["amplitude_m"]
         out.append(MoverInfo(name=name, body=int(bodies[name]), motion_code=MOTION_CODES[motion],

@@ -21,7 +21,15 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from newton_servo.config import POLICY_COLUMNS, ConditionsConfig, ConfigError, EnvConfig, TaskParams, validate_env_config
+from newton_servo.config import (
+    IMAGE_VARIANTS,
+    POLICY_COLUMNS,
+    ConditionsConfig,
+    ConfigError,
+    EnvConfig,
+    TaskParams,
+    validate_env_config,
+)
 from newton_servo.kernels.body_state import launch_compute_body_state
 from newton_servo.kernels.dynamics import launch_apply_body_wrench, launch_process_actions
 from newton_servo.kernels.params import RuntimeParams
@@ -68,6 +76,7 @@ class ServoEnv(VecEnv):
         self._allocate_observations()
         self.events = Events(self.servo, self.num_envs, self.device, self.cam_mount_b)
         self.perception = make_perception(self.servo, cfg.perception, self.num_envs, self.device)
+        self.perception.full_frame = self.image is not None
         self.realism = Realism(cfg, self.servo, self.num_envs, self.device, self.consts, self.rng_state.numpy(),
                                self.perception)
         if cfg.conditions.focal_scale != 1.0:
@@ -146,14 +155,15 @@ class ServoEnv(VecEnv):
             self.obs_final = [z(n, OBS_FULL_DIM), z(n, self.num_obs), z(n, self.num_critic_obs)]
         self.memory = (z(n, dtype=wp.vec3), z(n))  # (N, 3), (N,): the last visible observed cue, time since [s]
         self.obs_full_t = wp.to_torch(self.obs_full)
+        cam = self.servo.scene.camera
+        self.image = z(n, 1, cam.height, cam.width) if cfg.obs in IMAGE_VARIANTS else None  # (N, 1, H, W) the mask
         self._obs_src = {"policy": wp.to_torch(self.obs_policy), "critic": wp.to_torch(self.obs_critic)}
+        if self.image is not None:
+            self._obs_src["image"] = wp.to_torch(self.image)
         # rsl-rl keeps a reference to the observations it acted on until after the next step: alternate
         # between two output buffers so a step never overwrites them.
-        self._obs_out = [
-            TensorDict({"policy": torch.zeros(n, self.num_obs, device=self.device),
-                        "critic": torch.zeros(n, self.num_critic_obs, device=self.device)}, batch_size=[n])
-            for _ in range(2)
-        ]
+        self._obs_out = [TensorDict({k: torch.zeros_like(v) for k, v in self._obs_src.items()}, batch_size=[n])
+                         for _ in range(2)]
         self._flip = 0
 
     def _capture(self, fn):
@@ -371,6 +381,8 @@ class ServoEnv(VecEnv):
                                     commit, self.rng_state, self.memory, self.obs_full if obs_full is None else obs_full,
                                     self.obs_policy if obs_policy is None else obs_policy,
                                     self.obs_critic if obs_critic is None else obs_critic)
+        if self.image is not None and obs_full is None:
+            self.perception.write_mask(self.image)
 
     def _publish_obs(self) -> TensorDict:
         self._flip ^= 1

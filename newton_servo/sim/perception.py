@@ -25,6 +25,7 @@ from newton_servo.kernels.cues import (
     launch_finalize_cues,
     launch_mark_cues_on_target,
     launch_segment_target_cues,
+    launch_write_target_mask,
     target_hue_deg,
 )
 from newton_servo.kernels.randomize import launch_randomize_views
@@ -73,12 +74,19 @@ class Perception(ABC):
         self.on_target = wp.zeros(num_envs, dtype=wp.float32, device=device)
         """(N,) 1 where the cue is visible and lies on the true target (its ground-truth projection; the lock)."""
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
+        self.full_frame = False
+        """Draw every pixel at each step (a policy that sees the image needs them), not only the target's region."""
         self.labels = self.blobs = self.blob_count = None
         if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
             self.labels = wp.zeros((num_envs, self.height * self.width), dtype=wp.int32, device=device)
             self.blobs = wp.zeros((num_envs, MAX_BLOBS), dtype=wp.vec4, device=device)
             self.blob_count = wp.zeros(num_envs, dtype=wp.int32, device=device)
             """(N,) the mask's 8-connected components in each image (those past MAX_BLOBS included)."""
+
+    def write_mask(self, image: wp.array) -> None:
+        """The current target-colour mask of every environment into `image` (N, 1, H, W) float32 (with `full_frame`
+        on, of the whole frame)."""
+        launch_write_target_mask(self.color, self.target_hue_deg, self.cfg, image)
 
     def set_focal_scale(self, scale: float) -> None:
         """Scale the focal length (SPEC 7.5; under any randomised one); call between steps, not inside one."""
@@ -158,7 +166,7 @@ class RasterPerception(Perception):
     def render(self, state, cam_xform_w, env_mask, full_frame: bool = False) -> None:
         launch_rasterize_primitives(
             cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
-            self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, full_frame, self.roi, self.prim_cam,
+            self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, full_frame or self.full_frame, self.roi, self.prim_cam,
             self.prim_bounds, self.color, self.depth,
         )
 

@@ -17,7 +17,7 @@ import numpy as np
 from newton_servo.config import MotionMode, PerceptionConfig, choices
 from newton_servo.kernels.cues import color_matches_target
 from newton_servo.runio import atomic_write_bytes
-from newton_servo.sim.distractors import MOTION_ATTRS
+from newton_servo.sim.distractors import distractor_motion
 from newton_servo.sim.scene import (
     RESOLUTION_ATTR,
     ROTOR_ATTRS,
@@ -157,18 +157,6 @@ def scene_parameters(path) -> dict:
                    "position_m": [float(x) for x in (pos or (0, 0, 0))]},
         "distractors": distractors,
     }
-
-
-def distractor_motion(prim) -> dict:
-    """A distractor prim's motion (`MOTION_ATTRS`): {} for a static shape."""
-    attr = prim.GetAttribute(MOTION_ATTRS["motion"])
-    if not attr or attr.Get() is None:
-        return {}
-    out = {"motion": str(attr.Get())}
-    for key in ("motion_freq_hz", "amplitude_m"):
-        a = prim.GetAttribute(MOTION_ATTRS[key])
-        out[key] = float(a.Get()) if a and a.Get() is not None else getattr(DistractorSpec, key)
-    return out
 
 
 def _rotate(q_wxyz, v):
