@@ -2,7 +2,7 @@
 results/reacquisition/): Visual PPO 12-D, with the memory observation, a GRU and a CNN on the mask, against both
 classical controllers with search, under occlusions, jumps, evasive motion, a same-colour decoy and clutter.
 
-    reacquisition_study.py [--seeds 3] [--budget 4000000] [--cnn-budget 1000000] [--jobs 2]
+    reacquisition_study.py [--seeds 3] [--budget 4000000] [--cnn-budget 250000] [--cnn-num-envs 256] [--jobs 2]
     reacquisition_study.py --stop-after 600     # a part: exits 75 with work left; the same command continues
     reacquisition_study.py --report-only        # re-render the outputs from the files
 """
@@ -26,6 +26,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--cnn-budget", type=positive_int, default=d.cnn_budget_env_steps,
                    help="env-steps of the CNN's runs and of its 12-D reference")
     p.add_argument("--num-envs", type=positive_int, default=d.num_envs)
+    p.add_argument("--cnn-num-envs", type=positive_int, default=d.cnn_num_envs,
+                   help="environments of the CNN's runs and of its 12-D reference")
     p.add_argument("--episodes", type=positive_int, default=d.episodes, help="episodes per evaluation")
     p.add_argument("--jobs", type=positive_int, default=d.jobs, help="training runs at once")
     p.add_argument("--device", default="cpu")
@@ -45,6 +47,7 @@ def main(argv: list[str]) -> int:
         return 0
     cfg = ReacquisitionConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget,
                               cnn_budget_env_steps=args.cnn_budget, num_envs=args.num_envs,
+                              cnn_num_envs=args.cnn_num_envs,
                               device=resolve_device(args.device), episodes=args.episodes, jobs=args.jobs,
                               stop_after_s=args.stop_after)
     left = run_study(dataclasses.replace(cfg), quiet=False)

@@ -99,9 +99,12 @@ class ReacquisitionConfig:
     seeds: int = 3
     budget_env_steps: int = 4_000_000
     """The 12-D, memory and GRU policies' budget (the CPU study's)."""
-    cnn_budget_env_steps: int = 1_000_000
-    """The CNN's and its 12-D reference's (smaller on a CPU: every step renders the whole frame)."""
+    cnn_budget_env_steps: int = 250_000
+    """The CNN's and its 12-D reference's (smaller on a CPU: every step renders the whole frame, and the update
+    convolves every image)."""
     num_envs: int = CPU_NUM_ENVS
+    cnn_num_envs: int = 256
+    """The environments of the CNN's and its 12-D reference's runs."""
     device: str = "cpu"
     episodes: int = 100
     jobs: int = 2
@@ -111,7 +114,7 @@ class ReacquisitionConfig:
 def train_cfg(cfg: ReacquisitionConfig, agent: Agent) -> StudyConfig:
     return StudyConfig(out=str(pathlib.Path(cfg.out) / f"train_{agent.name}"), seeds=cfg.seeds,
                        budget_env_steps=cfg.cnn_budget_env_steps if agent.small_budget else cfg.budget_env_steps,
-                       num_envs=cfg.num_envs, device=cfg.device, episodes=cfg.episodes, jobs=cfg.jobs,
+                       num_envs=cfg.cnn_num_envs if agent.small_budget else cfg.num_envs, device=cfg.device, episodes=cfg.episodes, jobs=cfg.jobs,
                        overrides=agent.overrides, stop_after_s=cfg.stop_after_s)
 
 

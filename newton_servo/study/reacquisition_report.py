@@ -148,8 +148,8 @@ def write_outputs(cfg: ReacquisitionConfig) -> list[pathlib.Path]:
         "# Re-acquisition study (issue 27)",
         "",
         f"{cfg.seeds} seeds; learned agents on the Visual curriculum with {cfg.num_envs:,} environments, "
-        f"{cfg.budget_env_steps:,} env-steps per run ({cfg.cnn_budget_env_steps:,} for the CNN and its 12-D "
-        f"reference); trained and evaluated on {study.get('machine', 'an unrecorded machine')} ({cfg.device}). "
+        f"{cfg.budget_env_steps:,} env-steps per run (the CNN and its 12-D reference: {cfg.cnn_budget_env_steps:,} "
+        f"with {cfg.cnn_num_envs:,} environments); trained and evaluated on {study.get('machine', 'an unrecorded machine')} ({cfg.device}). "
         f"Loss events in training (memory, GRU): {events}. "
         f"Each evaluation: {cfg.episodes} episodes, hard static task, seed k on episode set 1000 + k for every agent; "
         "the classical controllers search on loss (`SearchConfig`).",
