@@ -158,6 +158,10 @@ def write_outputs(cfg: ReacquisitionConfig) -> list[pathlib.Path]:
         "",
         *targets(data, cfg.seeds),
         "",
+        "A loss counts as re-acquired when the cue is back on the target within 2 s of the loss (the issue's "
+        "measure). A 2 s occlusion fills that window: it is re-acquired within it only at the very step the occluder "
+        "leaves, so its column says who is on the target the instant it reappears, not who finds it.",
+        "",
         tables,
         "",
         "![re-acquisition](reacquisition.png)",
