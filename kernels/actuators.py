@@ -134,10 +134,10 @@ def mix_x_rotors(thrust: float, torque_b: wp.vec3, v: VehicleParams) -> wp.vec4:
     c = wp.clamp(c, c_lo, c_hi)
     # 3. the yaw nearest the command that both pairs allow at this collective
     y = wp.clamp(eta, wp.max(c - f_max + p, q - c), wp.min(c - p, f_max - q - c))
-    f = wp.vec4(c - y - rho, c + y - rho2, c - y + rho, c + y + rho2)
-    for i in range(4):
-        f[i] = wp.clamp(f[i], 0.0, f_max)  # rounding only
-    return f
+    # the clamps are for rounding only; written out, not as a loop assigning the vector's components in place, whose
+    # adjoint Warp doubled (tests/kernels/test_actuators.py checks the mixer's gradient against finite differences)
+    return wp.vec4(wp.clamp(c - y - rho, 0.0, f_max), wp.clamp(c + y - rho2, 0.0, f_max),
+                   wp.clamp(c - y + rho, 0.0, f_max), wp.clamp(c + y + rho2, 0.0, f_max))
 
 
 @wp.func
@@ -173,8 +173,10 @@ def mix_rotors(
     env = wp.tid()
     w = scaled_wrench(wrench_b[env], vehicle[env])
     f = mix_x_rotors(wp.spatial_top(w)[2], wp.spatial_bottom(w), vehicle[env])
-    for i in range(4):
-        rotor_cmd[env, i] = f[i]
+    rotor_cmd[env, 0] = f[0]
+    rotor_cmd[env, 1] = f[1]
+    rotor_cmd[env, 2] = f[2]
+    rotor_cmd[env, 3] = f[3]
 
 
 @wp.kernel
@@ -189,24 +191,29 @@ def apply_vehicle_wrench(
     dt: float,
     bodies_per_world: int,
     drone_body: int,
-    # in/out
     rotor_thrust: wp.array2d[wp.float32],
     # outputs
+    rotor_thrust_out: wp.array2d[wp.float32],
     body_f: wp.array[wp.spatial_vector],
 ):
     """Every physics substep: the drone's world-frame wrench, from the lagged rotors (use_rotors != 0) or the ideal
-    `wrench_b`, plus air drag against `wind_w`. Without rotors `rotor_thrust` is left as it is."""
+    `wrench_b`, plus air drag against `wind_w`. The rotors' thrusts go from `rotor_thrust` to `rotor_thrust_out`: the
+    environment passes one array as both, a differentiable rollout one per substep. Without rotors neither is
+    touched."""
     env = wp.tid()
     b = env * bodies_per_world + drone_body
     v = vehicle[env]
     w = scaled_wrench(wrench_b[env], v)
     if use_rotors != 0:
-        f = wp.vec4()
-        for i in range(4):
-            x = lag_motor(rotor_thrust[env, i], rotor_cmd[env, i], v, dt)
-            rotor_thrust[env, i] = x
-            f[i] = x
-        w = rotor_wrench_b(f, v)
+        f0 = lag_motor(rotor_thrust[env, 0], rotor_cmd[env, 0], v, dt)
+        f1 = lag_motor(rotor_thrust[env, 1], rotor_cmd[env, 1], v, dt)
+        f2 = lag_motor(rotor_thrust[env, 2], rotor_cmd[env, 2], v, dt)
+        f3 = lag_motor(rotor_thrust[env, 3], rotor_cmd[env, 3], v, dt)
+        rotor_thrust_out[env, 0] = f0
+        rotor_thrust_out[env, 1] = f1
+        rotor_thrust_out[env, 2] = f2
+        rotor_thrust_out[env, 3] = f3
+        w = rotor_wrench_b(wp.vec4(f0, f1, f2, f3), v)
     q = wp.transform_get_rotation(body_q[b])
     force_w = wp.quat_rotate(q, wp.spatial_top(w)) + air_drag_w(wp.spatial_top(body_qd[b]), wind_w[env], v)
     body_f[b] = wp.spatial_vector(force_w, wp.quat_rotate(q, wp.spatial_bottom(w)))
@@ -275,14 +282,15 @@ def launch_mix_rotors(wrench_b, vehicle, rotor_cmd):
 
 
 def launch_apply_vehicle_wrench(state, wrench_b, rotor_cmd, vehicle, wind_w, use_rotors, dt, bodies_per_world,
-                                drone_body, rotor_thrust):
-    """Launcher of `apply_vehicle_wrench` from `state.body_q`, `state.body_qd` into `state.body_f`."""
+                                drone_body, rotor_thrust, rotor_thrust_out=None):
+    """Launcher of `apply_vehicle_wrench` from `state.body_q`, `state.body_qd` into `state.body_f`; the rotors'
+    thrusts updated in place unless `rotor_thrust_out` is given."""
     wp.launch(
         apply_vehicle_wrench,
         dim=wrench_b.shape[0],
         inputs=[state.body_q, state.body_qd, wrench_b, rotor_cmd, vehicle, wind_w, int(use_rotors), float(dt),
-                int(bodies_per_world), int(drone_body)],
-        outputs=[rotor_thrust, state.body_f],
+                int(bodies_per_world), int(drone_body), rotor_thrust],
+        outputs=[rotor_thrust if rotor_thrust_out is None else rotor_thrust_out, state.body_f],
         device=wrench_b.device,
     )
 

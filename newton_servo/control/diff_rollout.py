@@ -20,6 +20,7 @@ import warp as wp
 
 from newton_servo.config import EnvConfig, TaskParams
 from newton_servo.control.controllers import GAIN_NAMES, ServoGains
+from newton_servo.control.diff_realism import DiffRealism, realism_on
 from newton_servo.kernels.body_state import launch_compute_body_state
 from newton_servo.kernels.diff import (
     launch_accumulate_servo_loss,
@@ -71,7 +72,14 @@ class DiffRollout:
                                                  requires_grad=True)
         types = {"cam_xform_w": wp.transform}
         self.body = [{k: z(n, dtype=types.get(k, wp.vec3)) for k in BODY_KEYS} for _ in range(T + 1)]
-        self.cue = [z(n, dtype=wp.vec4) for _ in range(T + 1)]
+        self.realism = DiffRealism(env_cfg, self.servo, n, T, self.consts, seed_rng_states(0, n)) \
+            if realism_on(env_cfg) else None
+        """The rotors, wind, sensing and randomised vehicles (`newton_servo.control.diff_realism`); None: SPEC 3's
+        ideal vehicle."""
+        H = self.realism.history if self.realism is not None else 0
+        self.cue_rows = z(H + T + 1, n, dtype=wp.vec4)
+        """Step t's cue at row H + t, after H rows of the window before (what a latency and a camera rate read)."""
+        self.cue = [self.cue_rows[H + t] for t in range(T + 1)]
         self.actions = [z(n, 4) for _ in range(T)]
         self.smoothed = [z(n, 4) for _ in range(T + 1)]
         self.wrench = [z(n, dtype=wp.spatial_vector) for _ in range(T)]
@@ -83,6 +91,8 @@ class DiffRollout:
         self.target_pos_w = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.a_hover = 2.0 / self.servo.scene.thrust_to_weight - 1.0
         self.desired = env_cfg.reward.desired_depth_m / env_cfg.perception.depth_range_m
+        self.tape: wp.Tape | None = None
+        """The tape `record` runs the rollout on (None off it): for a step that records a function of its own."""
 
     def reset(self, seed: int) -> None:
         """Draw initial drone and target states as the environment's reset does (SPEC 1)."""
@@ -94,6 +104,10 @@ class DiffRollout:
         launch_reset_envs(wp.ones(n, dtype=float, device=dev), self.params, self.consts, sv.bodies_per_world,
                           sv.drone_body, sv.target_body, self.rng, self.states[0], *scratch)
         self.target_pos_w.assign(scratch[3].numpy())
+        if self.realism is not None:
+            self.realism.reseed(seed_rng_states(seed, n))
+            self.realism.on_reset(scratch[4], self.rng)
+            self.realism.prepare(np.zeros(n, dtype=np.int64), scratch[4], self.rng)
 
     def set_initial(self, body_q: np.ndarray, body_qd: np.ndarray) -> None:
         self.states[0].body_q.assign(body_q)
@@ -123,9 +137,14 @@ class DiffRollout:
             actions = self.act(t)
             launch_process_actions(actions, self.params, self.consts, self.rng, self.smoothed[t],
                                    self.smoothed[t + 1], self.wrench[t])
+            if self.realism is not None:
+                self.realism.begin_step(t, self.wrench[t])
             for k in range(self.dec):
                 i = t * self.dec + k
-                launch_apply_body_wrench(self.states[i], self.wrench[t], sv.bodies_per_world, sv.drone_body)
+                if self.realism is not None:
+                    self.realism.apply_wrench(t, i, self.states[i], self.wrench[t])
+                else:
+                    launch_apply_body_wrench(self.states[i], self.wrench[t], sv.bodies_per_world, sv.drone_body)
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.loss, self.terms)
@@ -147,6 +166,16 @@ class DiffRollout:
     def end(self, horizon: int) -> None:
         """After the rollout's last step (nothing for the classical law)."""
 
+    def record(self, horizon: int | None = None) -> wp.Tape:
+        """Run the rollout on a new tape and return it (`tape.backward(loss=self.loss)` next)."""
+        self.tape = wp.Tape()
+        try:
+            with self.tape:
+                self.forward(horizon)
+            return self.tape
+        finally:
+            self.tape = None
+
     def loss_at(self, gains: np.ndarray, horizon: int | None = None) -> float:
         self.gains.assign(np.asarray(gains, dtype=np.float32))
         self.forward(horizon)
@@ -155,9 +184,7 @@ class DiffRollout:
     def gradient(self, gains: np.ndarray, horizon: int | None = None) -> tuple[float, np.ndarray, dict]:
         """(loss, d loss / d gains, d loss / d initial state {body_q, body_qd}) of one rollout."""
         self.gains.assign(np.asarray(gains, dtype=np.float32))
-        tape = wp.Tape()
-        with tape:
-            self.forward(horizon)
+        tape = self.record(horizon)
         tape.backward(loss=self.loss)
         out = (float(self.loss.numpy()[0]), self.gains.grad.numpy().astype(np.float64).copy(),
                {"body_q": self.states[0].body_q.grad.numpy().copy(), "body_qd": self.states[0].body_qd.grad.numpy().copy()})

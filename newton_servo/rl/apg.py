@@ -22,6 +22,7 @@ import warp as wp
 
 from newton_servo.config import TaskParams, to_dict
 from newton_servo.control.agents import build_actor
+from newton_servo.control.diff_realism import unsupported_realism
 from newton_servo.control.diff_rollout import RolloutConfig
 from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import OBS_FULL_DIM
@@ -43,7 +44,7 @@ class APGResult:
 
 def apg_supported(cfg: TrainConfig) -> None:
     """RunError for what the APG trainer does not train (yet): other observations, recurrent or pixel actors, the
-    realism presets' actuators, latencies and randomisation."""
+    realism the differentiable model does not carry (`newton_servo.control.diff_realism`)."""
     env, ppo = cfg.env, cfg.ppo
     if env.obs != "full":
         raise RunError(f"--algorithm apg trains the 12D observation (--obs full), not '{env.obs}'")
@@ -51,11 +52,18 @@ def apg_supported(cfg: TrainConfig) -> None:
         raise RunError("--algorithm apg trains an MLP actor; drop ppo.rnn_type")
     if ppo.obs_normalization:
         raise RunError("--algorithm apg trains without observation normalisation; drop ppo.obs_normalization")
-    ideal = type(env)()
-    if (env.vehicle, env.timing, env.sensors, env.air, env.randomization) != (
-            ideal.vehicle, ideal.timing, ideal.sensors, ideal.air, ideal.randomization):
-        raise RunError("--algorithm apg trains the ideal vehicle; the realism presets' rotors, latencies, noise, "
-                       "wind and randomisation are not in its differentiable model yet")
+    a = cfg.apg
+    for ok, message in ((a.horizon >= 1, f"apg.horizon must be at least 1, got {a.horizon}"),
+                        (a.learning_rate >= 0, f"apg.learning_rate must be >= 0, got {a.learning_rate}"),
+                        (0.0 <= a.final_lr_fraction <= 1.0,
+                         f"apg.final_lr_fraction must be in [0, 1], got {a.final_lr_fraction}")):
+        if not ok:
+            raise RunError(message)
+    missing = unsupported_realism(env)
+    if missing:
+        raise RunError(f"--algorithm apg's differentiable model does not carry {', '.join(missing)}; set them to 0 "
+                       "(its rotors, drag, wind, cue latency, camera rate, sensor noise and vehicle randomisation "
+                       "are modelled)")
 
 
 def initial_actor(cfg: TrainConfig):
@@ -113,9 +121,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         rollout.set_parameters([p.detach().numpy() for p in params])
         if critic is not None:
             start_obs, start_height = _start_observation(rollout)
-        tape = wp.Tape()
-        with tape:
-            rollout.forward()
+        tape = rollout.record()
         seeds = {}
         if critic is not None:  # the actor's loss also takes -gamma^T V(end) of the environments still flying
             seeds, alive, end_value = _value_seeds(critic, rollout, discount * float(it > a.critic_warmup))
@@ -134,6 +140,9 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
                 p.grad = torch.from_numpy(g * scale)
             optimizer.step()
             optimizer.zero_grad()
+        progress = max(it / total, (time.time() - t0) / a.time_limit_s if a.time_limit_s > 0 else 0.0)
+        for group in optimizer.param_groups:  # the linear decay (`apg.final_lr_fraction`)
+            group["lr"] = a.learning_rate * (1.0 - (1.0 - a.final_lr_fraction) * min(progress, 1.0))
         running += window_return
         done = rollout.advance()
         episode_returns.extend(running[done].tolist())

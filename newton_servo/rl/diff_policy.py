@@ -2,48 +2,41 @@
 reaches the actor's weights, over windows that continue each other's episodes.
 
 `PolicyRollout` is `DiffRollout` (XPBD, the analytic cue with its soft visibility, the servo reward's terms) with the
-classical law replaced by the actor (`newton_servo.kernels.policy_net`): observation, linear layers, the
-environment's action processing (clip and smoothing). A window starts where the last one ended (the states, the
-smoothed action); `advance` carries them over and re-draws the environments whose episode ended (a crash by the
+classical law replaced by the actor (the observation kernel of `newton_servo.kernels.policy_net`, then the layers
+of `newton_servo.rl.tape_mlp`), then the environment's action processing (clip and smoothing). A window starts
+where the last one ended (the states, the smoothed action); `advance` carries them over and re-draws the environments whose episode ended (a crash by the
 environment's bounds, or the episode's length), as the environment's reset does.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 import warp as wp
 
 from newton_servo.config import EnvConfig
 from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig
-from newton_servo.kernels.policy_net import (
-    ACTIVATION_CODES,
-    launch_apply_activation,
-    launch_apply_dense_layer,
-    launch_compute_policy_obs,
-)
+from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import EPISODE_FIELDS, OBS_FULL_DIM
 from newton_servo.kernels.task import launch_reset_envs
+from newton_servo.rl.tape_mlp import TapeMLP
 
 
 class PolicyRollout(DiffRollout):
     """`horizon` policy steps of the actor (`hidden_dims`, `activation`) on the tape (module doc)."""
 
     def __init__(self, env_cfg: EnvConfig, cfg: RolloutConfig, hidden_dims: tuple[int, ...], activation: str):
-        if activation not in ACTIVATION_CODES:
-            raise ValueError(f"the differentiable actor supports {', '.join(ACTIVATION_CODES)}, not '{activation}'")
         super().__init__(env_cfg, cfg)
         n, T, dev = cfg.num_envs, cfg.horizon, env_cfg.device
-        self.dims = (OBS_FULL_DIM, *hidden_dims, 4)
-        self.activation = ACTIVATION_CODES[activation]
+        if wp.get_device(dev).is_cuda:  # the layers' torch kernels on Warp's stream, in order with its launches
+            torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(dev)))
 
         def z(*shape):
             return wp.zeros(shape, dtype=float, device=dev, requires_grad=True)
 
-        self.weights = [z(self.dims[k + 1], self.dims[k]) for k in range(len(self.dims) - 1)]
-        self.biases = [z(self.dims[k + 1]) for k in range(len(self.dims) - 1)]
+        self.dims = (OBS_FULL_DIM, *hidden_dims, 4)
         self.obs = [z(n, OBS_FULL_DIM) for _ in range(T)]
-        self.pre = [[z(n, d) for d in self.dims[1:]] for _ in range(T)]  # each layer's W x + b
-        self.layers = [[z(n, d) for d in self.dims[1:-1]] for _ in range(T)]  # its activation (not the last's)
+        self.mlp = TapeMLP(self.dims, activation, self.obs, dev)
         self.episode_length = np.zeros(n, dtype=np.int64)
         self._wp_length = wp.zeros(n, dtype=wp.int32, device=dev)
         self._ep_acc = wp.zeros((n, EPISODE_FIELDS), dtype=float, device=dev)
@@ -54,15 +47,14 @@ class PolicyRollout(DiffRollout):
 
     # the actor's parameters, in torch's nn.Linear layout: [W0, b0, W1, b1, ...]
     def set_parameters(self, params: list[np.ndarray]) -> None:
-        for k, (w, b) in enumerate(zip(params[0::2], params[1::2], strict=True)):
-            self.weights[k].assign(np.asarray(w, dtype=np.float32))
-            self.biases[k].assign(np.asarray(b, dtype=np.float32))
+        for a, p in zip(self.mlp.parameter_arrays(), params, strict=True):
+            a.assign(np.asarray(p, dtype=np.float32))
 
     def parameters(self) -> list[np.ndarray]:
-        return [a.numpy().copy() for pair in zip(self.weights, self.biases, strict=True) for a in pair]
+        return [a.numpy().copy() for a in self.mlp.parameter_arrays()]
 
     def parameter_grads(self) -> list[np.ndarray]:
-        return [a.grad.numpy().copy() for pair in zip(self.weights, self.biases, strict=True) for a in pair]
+        return [a.grad.numpy().copy() for a in self.mlp.parameter_arrays()]
 
     def start(self, seed: int) -> None:
         """Every environment at a fresh episode's start (SPEC 1's reset draw)."""
@@ -75,15 +67,11 @@ class PolicyRollout(DiffRollout):
 
     def act(self, t: int):
         """The actor's raw action at step `t`: its observation through the layers."""
-        launch_compute_policy_obs(self.body[t], self.cue[t], self.obs[t])
-        x, last = self.obs[t], len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            launch_apply_dense_layer(x, w, b, self.pre[t][k])
-            x = self.pre[t][k]
-            if k < last:
-                launch_apply_activation(x, self.activation, self.layers[t][k])
-                x = self.layers[t][k]
-        return x
+        body, cue = self.body[t], self.cue[t]
+        if self.realism is not None:  # what the vehicle senses of them (latency, camera rate, noise)
+            body, cue = self.realism.sense(t, body, self.cue_rows)
+        launch_compute_policy_obs(body, cue, self.obs[t])
+        return self.mlp.forward(t, self.tape)
 
     def end(self, horizon: int) -> None:
         """The observation at the window's end, on the tape (`obs_end`)."""
@@ -102,14 +90,21 @@ class PolicyRollout(DiffRollout):
         wp.copy(self.states[0].body_q, end.body_q)
         wp.copy(self.states[0].body_qd, end.body_qd)
         wp.copy(self.smoothed[0], self.smoothed[T])
+        if self.realism is not None:
+            self.realism.carry(T, self.cue_rows)
         self.episode_length += T
         done = self.episode_over(end) | (self.episode_length >= self.env_cfg.sim.max_episode_steps)
+        self._mask.zero_()
         if done.any():
             self._done.assign(done.astype(np.float32))
             launch_reset_envs(self._done, self.params, self.consts, self.servo.bodies_per_world,
                               self.servo.drone_body, self.servo.target_body, self.rng, self.states[0],
                               self.smoothed[0], self._ep_acc, self._wp_length, self.target_pos_w, self._mask)
+            if self.realism is not None:
+                self.realism.on_reset(self._mask, self.rng)
             self.episode_length[done] = 0
+        if self.realism is not None:
+            self.realism.prepare(self.episode_length, self._mask, self.rng)
         return done
 
     def episode_over(self, state) -> np.ndarray:

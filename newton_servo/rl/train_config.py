@@ -121,6 +121,9 @@ class APGConfig:
     """Policy steps on the tape per window (one iteration); the next window goes on from where it ended."""
     learning_rate: float = 3e-3
     """Adam's step size."""
+    final_lr_fraction: float = 1.0
+    """The step size decays linearly to this fraction of `learning_rate` over the run (its iterations, or its time
+    limit where that comes first); 1: constant."""
     max_grad_norm: float = 1.0
     """The gradient's global norm is clipped to this."""
     time_limit_s: float = 0.0

@@ -132,10 +132,11 @@ class Realism:
         launch_apply_vehicle_wrench(state, wrench_b, self.rotor_cmd, self.vehicle, self._wind_w, int(self.rotors),
                                     self.cfg.sim.physics_dt_s, bodies_per_world, drone_body, self._rotor_thrust)
 
-    def on_reset(self, reset_mask, rng_state) -> None:
+    def on_reset(self, reset_mask, rng_state, advance_wind: bool = True) -> None:
         """Right after the reset kernel, once per step (`reset_mask` flags the environments it re-drew): their
         rotors at the reset action's thrust and an empty action history; the wind of every environment (a new one
-        where reset, the gusts advanced one policy step elsewhere)."""
+        where reset, the gusts advanced one policy step elsewhere), unless `advance_wind` is off (a differentiable
+        rollout draws a window's wind itself)."""
         if self.randomizes:  # first: the rotors start at the new vehicle's reset thrust
             sv = self.servo
             launch_randomize_vehicles(reset_mask, self.ranges, self.nominal_vehicle, sv.mass_kg, self.nominal_inertia,
@@ -145,7 +146,7 @@ class Realism:
                 self.views.randomize_views(reset_mask)
         if self.rotors:
             launch_reset_rotors(reset_mask, self.consts, self.vehicle, self._rotor_thrust)
-        if self.acts and self.cfg.air.moving:
+        if self.acts and self.cfg.air.moving and advance_wind:
             launch_advance_wind(reset_mask, self.air_consts, rng_state, self.wind_const_w, self.gust_w, self._wind_w)
         if self.delays_actions:
             launch_clear_action_history(reset_mask, self.sensing.action_ring)

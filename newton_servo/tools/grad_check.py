@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import warp as wp
 
 from newton_servo.config import EnvConfig
 from newton_servo.control.agents import load_gains
@@ -86,9 +85,7 @@ def policy_grad_check(params: list[np.ndarray], horizons: list[int], directions:
         for seed in seeds:
             r.start(seed)
             r.set_parameters(params)
-            tape = wp.Tape()
-            with tape:
-                r.forward(T)
+            tape = r.record(T)
             tape.backward(loss=r.loss)
             grads = r.parameter_grads()
             tape.zero()

@@ -12,9 +12,9 @@ from newton_servo.config import EnvConfig, apply_overrides
 from newton_servo.control.agents import PolicyAgent
 from newton_servo.control.diff_rollout import RolloutConfig
 from newton_servo.evaluation.jobs import agent_setup
-from newton_servo.kernels.policy_net import ACTIVATION_CODES, launch_apply_activation, launch_apply_dense_layer
 from newton_servo.rl.apg import actor_parameters, initial_actor, train_apg
 from newton_servo.rl.diff_policy import PolicyRollout
+from newton_servo.rl.tape_mlp import TapeMLP
 from newton_servo.rl.train_config import TrainConfig
 from newton_servo.runio import RunError
 
@@ -25,26 +25,41 @@ ACTS = {"identity": (lambda z: z, lambda z: np.ones_like(z)),
 
 @pytest.mark.parametrize("act", list(ACTS))
 def test_the_actor_layers_and_their_gradients_match_numpy(act):
+    """Two steps of a 7-6-3 MLP on the tape: outputs and every gradient (weights and biases over both steps, each
+    input's) equal NumPy's, with an input gradient already there accumulated, as Warp's adjoints are."""
     rng = np.random.default_rng(0)
-    n, i, o = 5, 7, 3
-    x = wp.array(rng.normal(size=(n, i)).astype(np.float32), requires_grad=True)
-    w = wp.array(rng.normal(size=(o, i)).astype(np.float32), requires_grad=True)
-    b = wp.array(rng.normal(size=o).astype(np.float32), requires_grad=True)
-    z, y = (wp.zeros((n, o), dtype=float, requires_grad=True) for _ in range(2))
+    n, dims = 5, (7, 6, 3)
+    xs = [wp.array(rng.normal(size=(n, dims[0])).astype(np.float32), requires_grad=True) for _ in range(2)]
+    mlp = TapeMLP(dims, act, xs, "cpu")
+    params = [rng.normal(size=a.shape).astype(np.float32) for a in mlp.parameter_arrays()]
+    for a, p in zip(mlp.parameter_arrays(), params, strict=True):
+        a.assign(p)
+    prior = rng.normal(size=(n, dims[0])).astype(np.float32)
+    xs[1].grad.assign(prior)
     tape = wp.Tape()
     with tape:
-        launch_apply_dense_layer(x, w, b, z)
-        launch_apply_activation(z, ACTIVATION_CODES[act], y)
-    seed = rng.normal(size=(n, o)).astype(np.float32)
-    tape.backward(grads={y: wp.array(seed)})
-    X, W, B = (a.numpy().astype(np.float64) for a in (x, w, b))
-    pre = X @ W.T + B
+        outs = [mlp.forward(t, tape) for t in range(2)]
+    seeds = [rng.normal(size=(n, dims[-1])).astype(np.float32) for _ in range(2)]
+    tape.backward(grads={o: wp.array(s) for o, s in zip(outs, seeds, strict=True)})
+    W0, b0, W1, b1 = (p.astype(np.float64) for p in params)
     f, df = ACTS[act]
-    gz = seed * df(pre)
-    np.testing.assert_allclose(y.numpy(), f(pre), atol=1e-5)
-    np.testing.assert_allclose(w.grad.numpy(), gz.T @ X, atol=1e-5)
-    np.testing.assert_allclose(x.grad.numpy(), gz @ W, atol=1e-5)
-    np.testing.assert_allclose(b.grad.numpy(), gz.sum(0), atol=1e-5)
+    gW0, gb0, gW1, gb1 = (np.zeros_like(p) for p in (W0, b0, W1, b1))
+    for t in range(2):
+        X = xs[t].numpy().astype(np.float64)
+        z0 = X @ W0.T + b0
+        y0 = f(z0)
+        np.testing.assert_allclose(outs[t].numpy(), y0 @ W1.T + b1, atol=1e-5)
+        g1 = seeds[t].astype(np.float64)
+        gW1 += g1.T @ y0
+        gb1 += g1.sum(0)
+        g0 = (g1 @ W1) * df(z0)
+        gW0 += g0.T @ X
+        gb0 += g0.sum(0)
+        np.testing.assert_allclose(xs[t].grad.numpy(), g0 @ W0 + (prior if t == 1 else 0.0), atol=1e-4)
+    for a, want in zip(mlp.parameter_arrays(), (gW0, gb0, gW1, gb1), strict=True):
+        np.testing.assert_allclose(a.grad.numpy(), want, atol=1e-4)
+    tape.zero()
+    assert not mlp.weights[0].grad.numpy().any()
 
 
 def test_the_policy_gradient_matches_finite_differences():
@@ -63,9 +78,7 @@ def test_the_policy_gradient_matches_finite_differences():
 
     rollout.start(3)
     rollout.set_parameters(p0)
-    tape = wp.Tape()
-    with tape:
-        rollout.forward()
+    tape = rollout.record()
     tape.backward(loss=rollout.loss)
     grads = rollout.parameter_grads()
     tape.zero()
@@ -104,9 +117,11 @@ def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, tmp_path):
 
 
 def test_apg_refuses_what_its_model_does_not_hold(tmp_path):
-    cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.vehicle.actuator": "rotors"})
-    with pytest.raises(RunError, match="ideal vehicle"):
+    cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.timing.action_latency_steps": 1})
+    with pytest.raises(RunError, match="action_latency_steps"):
         train_apg(cfg, tmp_path / "run")
+    with pytest.raises(RunError, match="final_lr_fraction"):
+        train_apg(apply_overrides(TrainConfig(), {"algorithm": "apg", "apg.final_lr_fraction": 2.0}), tmp_path / "run")
     with pytest.raises(RunError, match="--obs full"):
         train_apg(apply_overrides(TrainConfig(), {"algorithm": "apg", "env.obs": "memory"}), tmp_path / "run")
 
