@@ -14,6 +14,10 @@ from __future__ import annotations
 import warp as wp
 
 from newton_servo.kernels.params import TaskConsts
+from newton_servo.kernels.rewards import has_crashed
+
+CRASH_LENGTH_M = 0.25
+"""The distance beyond the bounds that doubles a crashed step's cost (`accumulate_servo_loss`) [m]."""
 
 
 @wp.func
@@ -109,16 +113,37 @@ def compute_servo_action(
 @wp.kernel
 def accumulate_servo_loss(
     pos_w: wp.array[wp.vec3],
+    lin_vel_b: wp.array[wp.vec3],
     ang_vel_b: wp.array[wp.vec3],
+    gravity_b: wp.array[wp.vec3],
     cue: wp.array[wp.vec4],
     consts: TaskConsts,
     scale: float,
+    crash_weight: float,
+    alive_in: wp.array[float],
     # outputs
+    alive_out: wp.array[float],
     loss: wp.array[float],
     terms: wp.array2d[float],
 ):
-    """loss += -scale * r_t with the servo reward's terms (SPEC 4), smoothed where they have kinks."""
+    """loss += -scale * r_t with the servo reward's terms (SPEC 4), smoothed where they have kinks; `alive_out` is
+    `alive_in` with 0 where this step crashed (the environment's height and flip bounds) or left its rate and speed
+    bounds, so that the window's end knows the episodes that ended in it.
+
+    The environment ends a crashed episode, and its lost future reward is what teaches PPO to stay in the bounds; a
+    return cut at the crash has no gradient of that loss. So with `crash_weight` > 0, from the crash to the window's
+    end the drone, still simulated, earns none of the positive terms and pays crash_weight times the most they give
+    per step, times 1 + its distance beyond the bounds / `CRASH_LENGTH_M` (height, and the up axis' world z), into
+    the height term's column: a cost of crashing whose gradient leads back into the bounds and, through the
+    dynamics, away from the actions that left them. With 0 the reward is SPEC 4's, crash or not."""
     env = wp.tid()
+    h = pos_w[env][2]
+    speed = wp.length(lin_vel_b[env])
+    rate = wp.length(ang_vel_b[env])
+    gone = has_crashed(h, gravity_b[env], consts) or rate > consts.max_ang_vel_rad_s or \
+        speed > consts.max_lin_vel_mps or not wp.isfinite(h + speed + rate + gravity_b[env][2])
+    alive = wp.where(gone, 0.0, alive_in[env])
+    alive_out[env] = alive
     c = cue[env]
     vis = c[3]
     depth_err = c[2] * consts.depth_range_m - consts.desired_depth_m
@@ -126,7 +151,6 @@ def accumulate_servo_loss(
     r_depth = vis * wp.exp(-wp.sqrt(depth_err * depth_err + 1.0e-4) / consts.depth_scale_m)
     w = ang_vel_b[env]
     r_ang = wp.dot(w, w)
-    h = pos_w[env][2]
     lo = wp.max(consts.safe_height_min_m - h, 0.0)
     hi = wp.max(h - consts.safe_height_max_m, 0.0)
     r_height = lo * lo + hi * hi
@@ -136,6 +160,16 @@ def accumulate_servo_loss(
     t2 = consts.weight_visible * vis * dt
     t3 = -consts.weight_ang_vel * r_ang * dt
     t4 = -consts.weight_height * r_height * dt
+    if crash_weight > 0.0:  # a crashed drone forfeits the reward and pays for how far out it is
+        crashed = 1.0 - alive
+        t0 = t0 * alive
+        t1 = t1 * alive
+        t2 = t2 * alive
+        up_z = -gravity_b[env][2]
+        excess = wp.max(h - consts.max_height_m, 0.0) + wp.max(consts.min_height_m - h, 0.0) + \
+            wp.max(consts.min_up_z - up_z, 0.0)
+        best = consts.weight_center + consts.weight_depth + consts.weight_visible
+        t4 = t4 - crash_weight * crashed * best * consts.policy_dt_s * (1.0 + excess / CRASH_LENGTH_M)
     wp.atomic_add(terms, env, 0, t0)
     wp.atomic_add(terms, env, 1, t1)
     wp.atomic_add(terms, env, 2, t2)
@@ -162,7 +196,9 @@ def launch_compute_servo_action(body: dict, cue, cue_prev, has_prev: float, gain
               outputs=[action], device=action.device)
 
 
-def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, loss, terms) -> None:
+def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, alive_in, alive_out, loss,
+                                 terms) -> None:
     """Launcher of `accumulate_servo_loss`; `body` holds the body-state arrays by name."""
-    wp.launch(accumulate_servo_loss, dim=cue.shape[0], inputs=[body["pos_w"], body["ang_vel_b"], cue, consts, scale],
-              outputs=[loss, terms], device=cue.device)
+    wp.launch(accumulate_servo_loss, dim=cue.shape[0],
+              inputs=[body["pos_w"], body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, consts, scale,
+                      float(crash_weight), alive_in], outputs=[alive_out, loss, terms], device=cue.device)

@@ -36,10 +36,10 @@ MAIN_JOB_BUDGET = 12_000_000
 """Env-steps of the default run on a CPU: about 5.5 minutes of training on 2 cores (measured, README)."""
 GPU_MAIN_JOB_BUDGET = 40_000_000
 """Env-steps of the default run on a GPU: about 20 s of training on one H100 (measured, README)."""
-APG_BUDGET = 1_200_000
-"""Env-steps of an `--algorithm apg` run: a tenth of the CPU main job's (issue 29's target: 10x fewer than PPO)."""
-APG_NUM_ENVS = 128
+APG_NUM_ENVS = 512
 """Environments of an `--algorithm apg` run (its batch of windows on the tape)."""
+APG_BUDGET = APG_NUM_ENVS * 64 * 180
+"""Env-steps of an `--algorithm apg` run: 180 windows of 64 steps, about a minute on the 2-core CPU (README)."""
 
 
 def build_parser() -> ArgumentParser:
@@ -127,14 +127,15 @@ def _train_apg(cfg, run_dir: pathlib.Path, args) -> int:
 
     if args.resume:
         raise ConfigError("--algorithm apg runs are short and not resumable; start a new --run-dir")
-    print(f"[newton-servo] APG, {cfg.env.num_envs} envs on {cfg.env.device}, windows of {cfg.apg.horizon} steps, "
+    print(f"[newton-servo] {cfg.algorithm.upper()}, {cfg.env.num_envs} envs on {cfg.env.device}, windows of {cfg.apg.horizon} steps, "
           f"{cfg.total_iterations} iterations ({cfg.env_steps_total():,} env-steps) -> {run_dir}", flush=True)
     result = train_apg(cfg, run_dir, print_every=args.print_every)
     print(f"[newton-servo] trained in {result.train_wall_s:.1f} s ({result.iterations} iterations, "
           f"{result.env_steps:,} env-steps); policy exported to {run_dir}/policy.onnx", flush=True)
     if args.eval_episodes > 0:
-        evaluation = evaluate_trained_run(run_dir, cfg.env, "apg", args.eval_episodes, args.eval_runs)
-        print(format_table({"APG (full)": evaluation}))
+        label = cfg.algorithm.upper()
+        evaluation = evaluate_trained_run(run_dir, cfg.env, label, args.eval_episodes, args.eval_runs)
+        print(format_table({f"{label} (full)": evaluation}))
     return 0
 
 

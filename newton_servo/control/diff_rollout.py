@@ -47,6 +47,8 @@ class RolloutConfig:
     """Classical 3D (True) or 2D (False)."""
     edge_softness_px: float = 2.0
     """Width of the logistic ramp of the soft visibility at the image borders [px]."""
+    crash_weight: float = 0.0
+    """The cost of a crash in the loss (`newton_servo.kernels.diff.accumulate_servo_loss`); 0: SPEC 4's reward."""
 
 
 class DiffRollout:
@@ -86,6 +88,8 @@ class DiffRollout:
         self.gains = z(len(GAIN_NAMES))
         self.loss = z(1)
         self.terms = wp.zeros((n, len(REWARD_TERMS)), dtype=float, device=dev)
+        self.alive = [wp.ones(n, dtype=float, device=dev) for _ in range(T + 1)]
+        """Step t's 1 for a drone still flying, 0 after it crashed in this window (its return ends there)."""
         self.rng = wp.zeros(n, dtype=wp.uint32, device=dev)
         self.all_envs = wp.empty(0, dtype=wp.int32, device=dev)
         self.target_pos_w = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -131,6 +135,7 @@ class DiffRollout:
         sv = self.servo
         self.loss.zero_()
         self.terms.zero_()
+        self.alive[0].fill_(1.0)
         self.begin()
         self.observe(0)
         for t in range(T):
@@ -147,7 +152,8 @@ class DiffRollout:
                     launch_apply_body_wrench(self.states[i], self.wrench[t], sv.bodies_per_world, sv.drone_body)
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
-            launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.loss, self.terms)
+            launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
+                                         self.alive[t], self.alive[t + 1], self.loss, self.terms)
         self.end(T)
 
     def begin(self) -> None:

@@ -55,6 +55,7 @@ def apg_supported(cfg: TrainConfig) -> None:
     a = cfg.apg
     for ok, message in ((a.horizon >= 1, f"apg.horizon must be at least 1, got {a.horizon}"),
                         (a.learning_rate >= 0, f"apg.learning_rate must be >= 0, got {a.learning_rate}"),
+                        (0.0 <= a.ema_decay < 1.0, f"apg.ema_decay must be in [0, 1), got {a.ema_decay}"),
                         (0.0 <= a.final_lr_fraction <= 1.0,
                          f"apg.final_lr_fraction must be in [0, 1], got {a.final_lr_fraction}")):
         if not ok:
@@ -98,11 +99,13 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         raise RunError(f"{run_dir} already holds a run; choose another --run-dir")
     env_cfg = dataclasses.replace(cfg.env, task=TaskParams())
     rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=cfg.env.num_envs, horizon=cfg.apg.horizon,
-                                                   edge_softness_px=cfg.apg.edge_softness_px),
+                                                   edge_softness_px=cfg.apg.edge_softness_px,
+                                                   crash_weight=cfg.apg.crash_weight),
                             tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation)
     actor = initial_actor(cfg)
     params = [torch.from_numpy(p).requires_grad_(True) for p in actor_parameters(actor)]
     optimizer = torch.optim.Adam(params, lr=cfg.apg.learning_rate)
+    average = [p.detach().clone() for p in params]  # the parameters' moving average (`apg.ema_decay`)
     record = recorded_config(cfg, run_dir)
     meta = {"train": to_dict(record), "obs": "full", "num_obs": OBS_FULL_DIM, "num_critic_obs": OBS_FULL_DIM,
             "world_size": 1, "rank_seeds": [cfg.seed], "algorithm": cfg.algorithm}
@@ -118,10 +121,12 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")
     for it in range(1, total + 1):
+        t_start = time.time()
         rollout.set_parameters([p.detach().numpy() for p in params])
         if critic is not None:
             start_obs, start_height = _start_observation(rollout)
         tape = rollout.record()
+        t_forward = time.time()
         seeds = {}
         if critic is not None:  # the actor's loss also takes -gamma^T V(end) of the environments still flying
             seeds, alive, end_value = _value_seeds(critic, rollout, discount * float(it > a.critic_warmup))
@@ -140,6 +145,9 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
                 p.grad = torch.from_numpy(g * scale)
             optimizer.step()
             optimizer.zero_grad()
+        with torch.no_grad():
+            for m, p in zip(average, params, strict=True):
+                m.mul_(cfg.apg.ema_decay).add_(p.detach(), alpha=1.0 - cfg.apg.ema_decay)
         progress = max(it / total, (time.time() - t0) / a.time_limit_s if a.time_limit_s > 0 else 0.0)
         for group in optimizer.param_groups:  # the linear decay (`apg.final_lr_fraction`)
             group["lr"] = a.learning_rate * (1.0 - (1.0 - a.final_lr_fraction) * min(progress, 1.0))
@@ -149,6 +157,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         running[done] = 0.0
         wall = time.time() - t0
         history.append({"iteration": it, "wall_s": round(wall, 3), "env_steps": it * cfg.steps_per_iteration,
+                        "collect_s": t_forward - t_start, "learn_s": time.time() - t_forward,
                         "window_return": float(window_return.mean()), "grad_norm": grad_norm,
                         "grad_finite": int(finite), "episodes_done": int(done.sum()), "critic_loss": critic_loss,
                         "episode_return": float(np.mean(episode_returns[-100:])) if episode_returns else float("nan")})
@@ -159,7 +168,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
                   f"{wall:6.1f} s", flush=True)
         stop = cfg.apg.time_limit_s > 0 and wall >= cfg.apg.time_limit_s
         if it % cfg.save_interval == 0 or it == total or stop:
-            load_parameters(actor, [p.detach().numpy() for p in params])
+            load_parameters(actor, [m.numpy() for m in average])
             _save(actor, meta, run_dir, it)
         if stop:
             break
@@ -174,7 +183,7 @@ def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple
     and height; with the environments still flying (`alive`) and the critic's values there."""
     n = rollout.cfg.num_envs
     end_obs, end_height = rollout.obs_end.numpy(), rollout.end_height()
-    alive = ~rollout.episode_over(rollout.states[-1]).astype(bool)
+    alive = rollout.flying()
     value, d_obs, d_height = critic.value_and_grad(end_obs, end_height)
     w = (-weight / n) * alive.astype(np.float32)
     dev = rollout.obs_end.device

@@ -4,8 +4,9 @@ reaches the actor's weights, over windows that continue each other's episodes.
 `PolicyRollout` is `DiffRollout` (XPBD, the analytic cue with its soft visibility, the servo reward's terms) with the
 classical law replaced by the actor (the observation kernel of `newton_servo.kernels.policy_net`, then the layers
 of `newton_servo.rl.tape_mlp`), then the environment's action processing (clip and smoothing). A window starts
-where the last one ended (the states, the smoothed action); `advance` carries them over and re-draws the environments whose episode ended (a crash by the
-environment's bounds, or the episode's length), as the environment's reset does.
+where the last one ended (the states, the smoothed action); `advance` carries them over and re-draws the environments
+whose episode ended (a crash by the environment's bounds in any step of the window, or the episode's length), as the
+environment's reset does.
 """
 
 from __future__ import annotations
@@ -82,6 +83,12 @@ class PolicyRollout(DiffRollout):
         T = self.cfg.horizon if horizon is None else horizon
         return self.body[T]["pos_w"].numpy()[:, 2].copy()
 
+    def flying(self, horizon: int | None = None) -> np.ndarray:
+        """(N,) bool: the drones that did not crash in the window (the environment's termination bounds, checked
+        each step by the loss kernel)."""
+        T = self.cfg.horizon if horizon is None else horizon
+        return self.alive[T].numpy() > 0.0
+
     def advance(self, horizon: int | None = None) -> np.ndarray:
         """Carry the window's end over as the next start; re-draw the environments whose episode ended (returns
         them, a bool (N,) array)."""
@@ -93,7 +100,7 @@ class PolicyRollout(DiffRollout):
         if self.realism is not None:
             self.realism.carry(T, self.cue_rows)
         self.episode_length += T
-        done = self.episode_over(end) | (self.episode_length >= self.env_cfg.sim.max_episode_steps)
+        done = ~self.flying(T) | (self.episode_length >= self.env_cfg.sim.max_episode_steps)
         self._mask.zero_()
         if done.any():
             self._done.assign(done.astype(np.float32))
@@ -106,17 +113,3 @@ class PolicyRollout(DiffRollout):
         if self.realism is not None:
             self.realism.prepare(self.episode_length, self._mask, self.rng)
         return done
-
-    def episode_over(self, state) -> np.ndarray:
-        """Environments whose drone left the environment's bounds (height, tilt, speed, rates) or is not finite."""
-        q = state.body_q.numpy().reshape(self.cfg.num_envs, self.servo.bodies_per_world, 7)[:, self.servo.drone_body]
-        qd = state.body_qd.numpy().reshape(self.cfg.num_envs, self.servo.bodies_per_world, 6)[:, self.servo.drone_body]
-        term = self.env_cfg.termination
-        qx, qy = q[:, 3], q[:, 4]
-        up_z = 1.0 - 2.0 * (qx * qx + qy * qy)  # the body z axis' world z component
-        bad = ~np.isfinite(q).all(axis=1) | ~np.isfinite(qd).all(axis=1)
-        with np.errstate(invalid="ignore"):
-            bad |= (q[:, 2] < term.min_height_m) | (q[:, 2] > term.max_height_m) | (up_z < term.min_up_z)
-            bad |= np.linalg.norm(qd[:, 3:], axis=1) > term.max_ang_vel_rad_s
-            bad |= np.linalg.norm(qd[:, :3], axis=1) > term.max_lin_vel_mps
-        return bad

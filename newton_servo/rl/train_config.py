@@ -124,6 +124,9 @@ class APGConfig:
     final_lr_fraction: float = 1.0
     """The step size decays linearly to this fraction of `learning_rate` over the run (its iterations, or its time
     limit where that comes first); 1: constant."""
+    ema_decay: float = 0.9
+    """The checkpoints and the exported policy are an exponential moving average of the actor's parameters with this
+    decay per iteration (0: the last iterate itself)."""
     max_grad_norm: float = 1.0
     """The gradient's global norm is clipped to this."""
     time_limit_s: float = 0.0
@@ -132,6 +135,10 @@ class APGConfig:
     """The actor's last layer starts at rsl-rl's initial weights times this (actions near 0: about hover)."""
     edge_softness_px: float = 2.0
     """Width of the soft visibility's ramp at the image borders [px] (the analytic cue's)."""
+    crash_weight: float = 0.0
+    """From a crash to its window's end the drone forfeits the reward's positive terms and pays this times their most
+    per step, growing with its distance beyond the bounds (`newton_servo.kernels.diff.accumulate_servo_loss`): the
+    termination's lost return as a cost with a gradient. 0: SPEC 4's reward, crash or not."""
     gamma: float = 0.99
     """SHAC: the discount of the critic's value at a window's end (gamma^horizon weighs it in the actor's loss)."""
     critic_hidden_dims: tuple[int, ...] = (64, 64)
