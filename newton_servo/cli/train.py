@@ -45,9 +45,10 @@ APG_BUDGET = APG_NUM_ENVS * 64 * 180
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="train.py", description=__doc__.splitlines()[0])
     p.add_argument("--algorithm", choices=ALGORITHMS, default="ppo",
-                   help="ppo (rsl-rl, default) or apg: analytic policy gradients through the differentiable "
-                        f"simulation (the final task, the ideal vehicle; default {APG_NUM_ENVS} envs and "
-                        f"{APG_BUDGET:,} env-steps; apg.* fields with --set)")
+                   help="ppo (rsl-rl, default), apg (analytic policy gradients through the differentiable "
+                        "simulation) or shac (APG with a critic at each window's end): the final task, under --realism "
+                        f"where the differentiable model carries it; default {APG_NUM_ENVS} envs and "
+                        f"{APG_BUDGET:,} env-steps; apg.* fields with --set")
     p.add_argument("--curriculum", choices=choices(CurriculumKind), default="visual")
     p.add_argument("--obs", choices=choices(ObsVariant), default="full")
     p.add_argument("--num-envs", type=positive_int, help=f"default {CPU_NUM_ENVS} on CPU, {GPU_NUM_ENVS} on GPU")
@@ -127,8 +128,8 @@ def _train_apg(cfg, run_dir: pathlib.Path, args) -> int:
 
     if args.resume:
         raise ConfigError("--algorithm apg runs are short and not resumable; start a new --run-dir")
-    print(f"[newton-servo] {cfg.algorithm.upper()}, {cfg.env.num_envs} envs on {cfg.env.device}, windows of {cfg.apg.horizon} steps, "
-          f"{cfg.total_iterations} iterations ({cfg.env_steps_total():,} env-steps) -> {run_dir}", flush=True)
+    print(f"[newton-servo] {cfg.algorithm.upper()}, {cfg.env.num_envs} envs on {cfg.env.device}, windows of "
+          f"{cfg.apg.horizon} steps, {cfg.total_iterations} iterations ({cfg.env_steps_total():,} env-steps) -> {run_dir}", flush=True)
     result = train_apg(cfg, run_dir, print_every=args.print_every)
     print(f"[newton-servo] trained in {result.train_wall_s:.1f} s ({result.iterations} iterations, "
           f"{result.env_steps:,} env-steps); policy exported to {run_dir}/policy.onnx", flush=True)

@@ -89,9 +89,9 @@ class PolicyRollout(DiffRollout):
         T = self.cfg.horizon if horizon is None else horizon
         return self.alive[T].numpy() > 0.0
 
-    def advance(self, horizon: int | None = None) -> np.ndarray:
+    def advance(self, horizon: int | None = None, resets: bool = True) -> np.ndarray:
         """Carry the window's end over as the next start; re-draw the environments whose episode ended (returns
-        them, a bool (N,) array)."""
+        them, a bool (N,) array), unless `resets` is off (they fly on: an evaluation of fresh episodes)."""
         T = self.cfg.horizon if horizon is None else horizon
         end = self.states[T * self.dec]
         wp.copy(self.states[0].body_q, end.body_q)
@@ -102,7 +102,7 @@ class PolicyRollout(DiffRollout):
         self.episode_length += T
         done = ~self.flying(T) | (self.episode_length >= self.env_cfg.sim.max_episode_steps)
         self._mask.zero_()
-        if done.any():
+        if done.any() and resets:
             self._done.assign(done.astype(np.float32))
             launch_reset_envs(self._done, self.params, self.consts, self.servo.bodies_per_world,
                               self.servo.drone_body, self.servo.target_body, self.rng, self.states[0],

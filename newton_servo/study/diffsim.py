@@ -94,7 +94,8 @@ def train_run(cfg: DiffsimConfig, method: str, seed: int, log=print) -> pathlib.
 
 def evaluate_checkpoints(cfg: DiffsimConfig, run_dir: pathlib.Path, log=print) -> list[dict]:
     """Each checkpoint's evaluation (hard static, rasterised, `episodes` from `eval_seed`), cached in `evals/`, with
-    its iteration, env-steps and training wall-clock (the iterations' own time, summed from curves.csv)."""
+    its iteration, env-steps and training wall-clock (the iterations' own time, summed from curves.csv); for APG and
+    SHAC also the same episodes flown in the differentiable model (`model_reward`, `model_survival`)."""
     from newton_servo.evaluation.jobs import agent_setup  # noqa: PLC0415 (defers newton and rsl-rl)
     from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent  # noqa: PLC0415
 
@@ -116,6 +117,12 @@ def evaluate_checkpoints(cfg: DiffsimConfig, run_dir: pathlib.Path, log=print) -
             log(f"[diffsim] {run_dir.name} iteration {it}: reward {m['reward']:.2f}, success {m['success']:.3f}, "
                 f"survival {m['survival']:.2f}")
         m = json.loads(out.read_text())
+        if run_dir.name.split("_")[0] != "ppo" and "model_reward" not in m:  # the gap's other side
+            from newton_servo.evaluation.diff_model import model_evaluation  # noqa: PLC0415 (defers warp)
+
+            model = model_evaluation(path, cfg.episodes, cfg.eval_seed, cfg.device)
+            m.update({"model_reward": model["reward"], "model_survival": model["survival"]})
+            atomic_write_json(out, m)
         rows.append({"iteration": it, "env_steps": int(curves[it]["env_steps"]), "wall_s": float(wall_at[it]), **m})
     return rows
 

@@ -14,7 +14,7 @@ import numpy as np
 from newton_servo.runio import atomic_write_json, atomic_write_text
 
 COLUMNS = ("method", "seed", "iteration", "env_steps", "wall_s", "reward", "success", "survival", "center_error",
-           "depth_error")
+           "depth_error", "model_reward", "model_survival")
 LABELS = {"apg": "APG", "shac": "SHAC", "ppo": "PPO"}
 
 
@@ -39,8 +39,8 @@ def summarise_method(rows: list[dict], seeds: tuple[int, ...]) -> dict:
 
     return {
         "seeds": len(finals),
-        "final": {k: spread(k, finals) for k in ("reward", "success", "survival", "depth_error", "wall_s",
-                                                 "env_steps")},
+        "final": {k: spread(k, [r for r in finals if k in r]) for k in (
+            "reward", "success", "survival", "depth_error", "wall_s", "env_steps", "model_reward", "model_survival")},
         "final_at_level": sum(at_paper_level(r) for r in finals),
         "ever_at_level": len(firsts),
         "first_level_wall_s": [r["wall_s"] for r in firsts],
@@ -68,6 +68,14 @@ def summary_table(summary: dict) -> str:
                      f"{_fmt(f['success'], 3)} | {_fmt(f['survival'], 0, 100)} | {_fmt(f['depth_error'], 2)} | "
                      f"{_fmt(f['wall_s'], 0)} | {steps} | {s['final_at_level']}/{s['seeds']} | "
                      f"{s['ever_at_level']}/{s['seeds']} | {first_s} | {first_n} |")
+    gap = [(m, s["final"]) for m, s in summary["methods"].items() if s["final"].get("model_reward")]
+    if gap:
+        lines += ["", "The gap between the differentiable model the policy trained on and the evaluation, at the runs' "
+                  "last checkpoints (the same episodes flown in the model: `model_reward`, `model_survival`):", "",
+                  "| method | reward, rasterised | reward, model | survival, rasterised [%] | survival, model [%] |",
+                  "|---|---:|---:|---:|---:|"]
+        lines += [f"| {LABELS.get(m, m)} | {_fmt(f['reward'], 2)} | {_fmt(f['model_reward'], 2)} | "
+                  f"{_fmt(f['survival'], 0, 100)} | {_fmt(f['model_survival'], 0, 100)} |" for m, f in gap]
     return "\n".join(lines)
 
 

@@ -127,10 +127,10 @@ def test_apg_refuses_what_its_model_does_not_hold(tmp_path):
 
 
 def test_a_one_minute_apg_run_raises_the_rasterised_evaluation_reward(tmp_path):
-    """Issue 29's check: APG for at most 60 s of the 2-core CPU (105 iterations of 64 environments x 64 steps took
-    61 s there; these 100, 409,600 env-steps, about 58 s) raises the policy's hard-static reward in the rasterised
-    environment by >= 20 over the initial policy's. The run is a number of iterations, not a time, so that it is the
-    same on every machine."""
+    """Issue 29's check: APG for at most 60 s of the 2-core CPU (these 100 iterations of 64 environments x 64 steps,
+    409,600 env-steps, take about 20 s there) raises the policy's hard-static reward in the rasterised environment by
+    >= 20 over the initial policy's. The run is a number of iterations, not a time, so that it is the same on every
+    machine."""
     from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 
     cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.num_envs": 64, "apg.horizon": 64,

@@ -19,6 +19,8 @@ def test_a_tiny_study_writes_its_outputs_and_resumes(tmp_path):
     apg = [r for r in rows if r["method"] == "apg"]
     assert int(apg[1]["env_steps"]) == 2 * int(apg[0]["env_steps"]) == 4 * 8 * 64
     assert 0 < float(apg[0]["wall_s"]) < float(apg[1]["wall_s"])
+    assert all(0.0 <= float(r["model_survival"]) <= 1.0 and r["model_reward"] for r in apg)  # the model's side
+    assert not [r for r in rows if r["method"] == "ppo"][0]["model_reward"]
     assert summary["methods"]["apg"]["seeds"] == 1 and summary["methods"]["apg"]["final_at_level"] == 0
     assert json.loads((tmp_path / "summary_ideal.json").read_text())["methods"].keys() == {"apg", "ppo"}
     assert (tmp_path / "curves_ideal.png").stat().st_size > 0
