@@ -123,12 +123,13 @@ def accumulate_servo_loss(
     alive_in: wp.array[float],
     # outputs
     alive_out: wp.array[float],
+    reward: wp.array[float],
     loss: wp.array[float],
     terms: wp.array2d[float],
 ):
     """loss += -scale * r_t with the servo reward's terms (SPEC 4), smoothed where they have kinks; `alive_out` is
     `alive_in` with 0 where this step crashed (the environment's height and flip bounds) or left its rate and speed
-    bounds, so that the window's end knows the episodes that ended in it.
+    bounds, so that the window's end knows the episodes that ended in it; `reward` is the step's r_t.
 
     The environment ends a crashed episode, and its lost future reward is what teaches PPO to stay in the bounds; a
     return cut at the crash has no gradient of that loss. So with `crash_weight` > 0, from the crash to the window's
@@ -175,7 +176,9 @@ def accumulate_servo_loss(
     wp.atomic_add(terms, env, 2, t2)
     wp.atomic_add(terms, env, 3, t3)
     wp.atomic_add(terms, env, 4, t4)
-    wp.atomic_add(loss, 0, -scale * (t0 + t1 + t2 + t3 + t4))
+    r = t0 + t1 + t2 + t3 + t4
+    reward[env] = r
+    wp.atomic_add(loss, 0, -scale * r)
 
 
 def launch_compute_analytic_cue(cam_xform_w, target_pos_w, intrinsics, radius: float, width: int, height: int,
@@ -196,9 +199,9 @@ def launch_compute_servo_action(body: dict, cue, cue_prev, has_prev: float, gain
               outputs=[action], device=action.device)
 
 
-def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, alive_in, alive_out, loss,
-                                 terms) -> None:
+def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, alive_in, alive_out,
+                                 reward, loss, terms) -> None:
     """Launcher of `accumulate_servo_loss`; `body` holds the body-state arrays by name."""
     wp.launch(accumulate_servo_loss, dim=cue.shape[0],
               inputs=[body["pos_w"], body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, consts, scale,
-                      float(crash_weight), alive_in], outputs=[alive_out, loss, terms], device=cue.device)
+                      float(crash_weight), alive_in], outputs=[alive_out, reward, loss, terms], device=cue.device)

@@ -90,6 +90,8 @@ class DiffRollout:
         self.terms = wp.zeros((n, len(REWARD_TERMS)), dtype=float, device=dev)
         self.alive = [wp.ones(n, dtype=float, device=dev) for _ in range(T + 1)]
         """Step t's 1 for a drone still flying, 0 after it crashed in this window (its return ends there)."""
+        self.rewards = [wp.zeros(n, dtype=float, device=dev) for _ in range(T)]
+        """The reward r_t of the step into state t + 1 (SHAC's per-step critic targets)."""
         self.rng = wp.zeros(n, dtype=wp.uint32, device=dev)
         self.all_envs = wp.empty(0, dtype=wp.int32, device=dev)
         self.target_pos_w = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -153,7 +155,7 @@ class DiffRollout:
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
-                                         self.alive[t], self.alive[t + 1], self.loss, self.terms)
+                                         self.alive[t], self.alive[t + 1], self.rewards[t], self.loss, self.terms)
         self.end(T)
 
     def begin(self) -> None:

@@ -26,7 +26,7 @@ from newton_servo.control.diff_realism import unsupported_realism
 from newton_servo.control.diff_rollout import RolloutConfig
 from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import OBS_FULL_DIM
-from newton_servo.rl.critic import Critic
+from newton_servo.rl.critic import Critic, lambda_returns
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.export import export_actor
 from newton_servo.rl.train_config import TrainConfig, recorded_config
@@ -134,7 +134,10 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         grads = rollout.parameter_grads()
         window_return = rollout.terms.numpy().sum(axis=1)
         tape.zero()
-        if critic is not None:
+        if critic is not None and a.critic_lambda >= 0.0:
+            obs, height, targets = _step_targets(critic, rollout, a.gamma, a.critic_lambda)
+            critic_loss = critic.fit(obs, height, targets, a.critic_epochs)
+        elif critic is not None:
             targets = window_return + discount * alive * np.nan_to_num(end_value)
             critic_loss = critic.fit(start_obs, start_height, targets, a.critic_epochs)
         grad_norm = float(np.sqrt(sum(float((g.astype(np.float64) ** 2).sum()) for g in grads)))
@@ -192,6 +195,22 @@ def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple
                  np.stack([np.zeros(n), np.zeros(n), w * d_height], axis=1).astype(np.float32), dtype=wp.vec3,
                  device=dev)}
     return seeds, alive, value
+
+
+def _step_targets(critic: Critic, rollout: PolicyRollout, gamma: float, lam: float):
+    """Every step's critic input (the policy's observation and the height at steps 0..T-1) and TD(lambda) target, for
+    the states the drone reached before any crash."""
+    T = rollout.cfg.horizon
+    obs = np.stack([o.numpy() for o in rollout.obs[:T]])  # (T, N, 12)
+    height = np.stack([rollout.body[t]["pos_w"].numpy()[:, 2] for t in range(T + 1)])  # (T + 1, N)
+    nxt = np.concatenate([obs[1:], rollout.obs_end.numpy()[None]])  # the observation of state t + 1
+    n = obs.shape[1]
+    values = critic.value(nxt.reshape(T * n, -1), height[1:].reshape(-1))
+    rewards = np.stack([r.numpy() for r in rollout.rewards])
+    alive = np.stack([a.numpy() for a in rollout.alive[1:]])
+    targets = lambda_returns(rewards, alive, np.nan_to_num(values.reshape(T, n)), gamma, lam)
+    flying = np.concatenate([np.ones((1, n)), alive[:-1]]).reshape(-1) > 0  # states before any crash
+    return obs.reshape(T * n, -1)[flying], height[:T].reshape(-1)[flying], targets.reshape(-1)[flying]
 
 
 def _start_observation(rollout: PolicyRollout) -> tuple[np.ndarray, np.ndarray]:

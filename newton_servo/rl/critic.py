@@ -2,7 +2,8 @@
 policy's observation and the drone's height (which the 12D observation lacks, and on which the episode's end turns).
 
 It is fitted to the windows' bootstrapped returns, R = sum of the window's rewards + gamma^T alive V(o_T, h_T), from
-each window's start; the actor's loss takes -gamma^T alive V(o_T, h_T), whose gradient (`value_and_grad`) enters
+each window's start, or (`apg.critic_lambda` >= 0) to the TD(lambda) returns of every step (`lambda_returns`), as
+SHAC's paper does; the actor's loss takes -gamma^T alive V(o_T, h_T), whose gradient (`value_and_grad`) enters
 the tape at the window's end. A crashed environment (`alive` 0) has no value beyond its crash, as in the environment,
 where its episode ends there.
 """
@@ -31,6 +32,11 @@ class Critic:
         x = np.concatenate([obs, height[:, None]], axis=1).astype(np.float32)
         return torch.from_numpy(np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0))
 
+    def value(self, obs: np.ndarray, height: np.ndarray) -> np.ndarray:
+        """V (N,), off the autograd graph."""
+        with torch.no_grad():
+            return self.net(self._inputs(obs, height))[:, 0].numpy()
+
     def value_and_grad(self, obs: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(V (N,), dV/d obs (N, num_obs), dV/d height (N,))."""
         x = self._inputs(obs, height).requires_grad_(True)
@@ -48,3 +54,17 @@ class Critic:
             loss.backward()
             self.optimizer.step()
         return float(loss)
+
+
+def lambda_returns(rewards: np.ndarray, alive: np.ndarray, values: np.ndarray, gamma: float, lam: float) -> np.ndarray:
+    """(T, N) TD(lambda) returns of a window: rewards[t] is r_t into state t + 1, alive[t] 1 where the drone still flies
+    in state t + 1, values[t] = V(s_{t+1}) (T rows). G_{T-1} = r + gamma a V_T; G_t = r_t + gamma a_{t+1}
+    ((1 - lambda) V_{t+1} + lambda G_{t+1}): a crash ends the return (no value beyond it)."""
+    T = rewards.shape[0]
+    out = np.zeros_like(rewards, dtype=np.float64)
+    nxt = values[T - 1].astype(np.float64)
+    for t in range(T - 1, -1, -1):
+        out[t] = rewards[t] + gamma * alive[t] * nxt
+        if t > 0:
+            nxt = (1.0 - lam) * values[t - 1] + lam * out[t]
+    return out

@@ -146,6 +146,9 @@ class APGConfig:
     critic_learning_rate: float = 1e-3
     critic_epochs: int = 8
     """SHAC: Adam steps of the critic on each window's targets."""
+    critic_lambda: float = -1.0
+    """SHAC: fit the critic to TD(lambda) returns of every step of the window, with this lambda in [0, 1] (Xu et al.'s
+    targets); < 0: to one bootstrapped return per window start."""
     critic_warmup: int = 10
     """SHAC: iterations whose actor step leaves the critic's value out (it is being fitted)."""
 

@@ -13,6 +13,7 @@ from newton_servo.control.agents import PolicyAgent
 from newton_servo.control.diff_rollout import RolloutConfig
 from newton_servo.evaluation.jobs import agent_setup
 from newton_servo.rl.apg import actor_parameters, initial_actor, train_apg
+from newton_servo.rl.critic import lambda_returns
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.tape_mlp import TapeMLP
 from newton_servo.rl.train_config import TrainConfig
@@ -96,10 +97,11 @@ def test_the_policy_gradient_matches_finite_differences():
     assert compared >= 3  # most directions move the loss
 
 
-@pytest.mark.parametrize("algorithm", ["apg", "shac"])
-def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, tmp_path):
+@pytest.mark.parametrize("algorithm,lam", [("apg", -1.0), ("shac", -1.0), ("shac", 0.95)])
+def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, lam, tmp_path):
     cfg = apply_overrides(TrainConfig(), {"algorithm": algorithm, "env.num_envs": 8, "apg.horizon": 8,
-                                          "iterations": 3, "save_interval": 2, "apg.critic_warmup": 1})
+                                          "iterations": 3, "save_interval": 2, "apg.critic_warmup": 1,
+                                          "apg.critic_lambda": lam})
     result = train_apg(cfg, tmp_path / "run", quiet=True)
     run = tmp_path / "run"
     assert result.iterations == 3 and result.env_steps == 3 * 8 * 8
@@ -163,3 +165,22 @@ def test_the_gradient_health_report(tmp_path):
     for r in rows:
         assert r["directions_compared"] >= 1 and r["median_rel_error"] < 0.05
         assert r["grad_norm_mean"] > 0 and -1.0 <= r["seed_cosine"] <= 1.0
+
+
+def test_lambda_returns_match_their_limits_and_stop_at_a_crash():
+    """TD(lambda) of a window: lambda 1 is the discounted return to the window's end plus gamma^k V_T, lambda 0 the
+    one-step target r_t + gamma V_{t+1}; a crash (alive 0 after step 2) ends every return that reaches it."""
+    rng = np.random.default_rng(0)
+    T, n, g = 5, 3, 0.9
+    r, v = rng.normal(size=(T, n)), rng.normal(size=(T, n))
+    alive = np.ones((T, n))
+    mc = lambda_returns(r, alive, v, g, 1.0)
+    for t in range(T):
+        want = sum(g ** (k - t) * r[k] for k in range(t, T)) + g ** (T - t) * v[T - 1]
+        np.testing.assert_allclose(mc[t], want)
+    td = lambda_returns(r, alive, v, g, 0.0)
+    np.testing.assert_allclose(td[:-1], r[:-1] + g * v[:-1])
+    alive[2:, 0] = 0.0  # env 0 crashes into state 3
+    cut = lambda_returns(r, alive, v, g, 1.0)
+    np.testing.assert_allclose(cut[0, 0], r[0, 0] + g * r[1, 0] + g * g * r[2, 0])
+    np.testing.assert_allclose(cut[:, 1:], mc[:, 1:])
