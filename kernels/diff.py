@@ -171,6 +171,12 @@ def accumulate_servo_loss(
             wp.max(consts.min_up_z - up_z, 0.0)
         best = consts.weight_center + consts.weight_depth + consts.weight_visible
         t4 = t4 - crash_weight * crashed * best * consts.policy_dt_s * (1.0 + excess / CRASH_LENGTH_M)
+    if not wp.isfinite(t0 + t1 + t2 + t3 + t4):  # a diverged drone: no reward, and no gradient through it
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        t3 = 0.0
+        t4 = 0.0
     wp.atomic_add(terms, env, 0, t0)
     wp.atomic_add(terms, env, 1, t1)
     wp.atomic_add(terms, env, 2, t2)

@@ -45,8 +45,12 @@ class Critic:
         return v.detach().numpy(), g[:, :-1].numpy().copy(), g[:, -1].numpy().copy()
 
     def fit(self, obs: np.ndarray, height: np.ndarray, targets: np.ndarray, epochs: int) -> float:
-        """`epochs` Adam steps on the batch; the last step's mean squared error."""
-        x, y = self._inputs(obs, height), torch.from_numpy(targets.astype(np.float32))
+        """`epochs` Adam steps on the batch's finite targets (a diverged drone's return is not one); the last step's
+        mean squared error."""
+        keep = np.isfinite(targets)
+        if not keep.any():
+            return float("nan")
+        x, y = self._inputs(obs[keep], height[keep]), torch.from_numpy(targets[keep].astype(np.float32))
         loss = torch.zeros(())
         for _ in range(epochs):
             loss = torch.mean((self.net(x)[:, 0] - y) ** 2)

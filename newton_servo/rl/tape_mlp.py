@@ -77,10 +77,15 @@ class TapeMLP:
         return torch.ones_like(y)
 
     def _backward(self, t: int) -> None:
+        # an environment whose state diverged carries NaN through its own chain of adjoints: its rows are dropped
+        # here, so that one drone cannot turn the weights' gradient (a sum over environments) into NaN
         with torch.no_grad():
             g, last = self._gout[t], len(self._w) - 1
+            ok = (torch.isfinite(g).all(dim=1) & torch.isfinite(self._x[t]).all(dim=1))[:, None]
+            g = torch.where(ok, g, 0.0)
             for k in range(last, -1, -1):
                 x = self._x[t] if k == 0 else self._hidden[t][k - 1]
+                x = torch.where(ok, x, 0.0)
                 self._gw[k].addmm_(g.t(), x)
                 self._gb[k].add_(g.sum(0))
                 if k == 0:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import warp as wp
 
 from newton_servo.config import EnvConfig, apply_overrides
@@ -184,3 +185,43 @@ def test_lambda_returns_match_their_limits_and_stop_at_a_crash():
     cut = lambda_returns(r, alive, v, g, 1.0)
     np.testing.assert_allclose(cut[0, 0], r[0, 0] + g * r[1, 0] + g * g * r[2, 0])
     np.testing.assert_allclose(cut[:, 1:], mc[:, 1:])
+
+
+def test_a_diverged_drone_leaves_the_policy_gradient_finite():
+    """One environment starting from a non-finite state (a drone that diverged): its reward and its adjoints are
+    dropped, the others' gradient stays, finite and equal to what it is with that drone at a finite start."""
+    rollout = PolicyRollout(EnvConfig(num_envs=4), RolloutConfig(num_envs=4, horizon=8), (64, 64), "elu")
+    rollout.set_parameters(actor_parameters(initial_actor(TrainConfig())))
+
+    def grads(poison: bool):
+        rollout.start(0)
+        q = rollout.states[0].body_q.numpy()
+        if poison:
+            q[rollout.servo.drone_body, :3] = np.nan  # environment 0's drone
+            rollout.states[0].body_q.assign(q)
+        tape = rollout.record()
+        tape.backward(loss=rollout.loss)
+        out = rollout.parameter_grads()
+        tape.zero()
+        return out, rollout.terms.numpy().copy()
+
+    clean, clean_terms = grads(False)
+    poisoned, terms = grads(True)
+    assert all(np.isfinite(g).all() for g in poisoned) and np.isfinite(terms).all()
+    assert not terms[0].any() and np.allclose(terms[1:], clean_terms[1:])
+    assert any(np.abs(g).max() > 0 for g in poisoned)
+    assert not all(np.allclose(a, b) for a, b in zip(clean, poisoned, strict=True))  # env 0's share is gone
+
+
+def test_the_critic_is_not_poisoned_by_a_diverged_return():
+    """A non-finite target (a drone that diverged) is left out of the critic's fit; before, one froze SHAC's runs: the
+    critic's values turned NaN, so did every actor gradient, and every update after was skipped."""
+    from newton_servo.rl.critic import Critic
+
+    critic = Critic(12, (16,), 1e-3, 0)
+    rng = np.random.default_rng(0)
+    obs, height, targets = rng.normal(size=(32, 12)), rng.normal(size=32), rng.normal(size=32)
+    targets[3], targets[7] = np.nan, np.inf
+    assert np.isfinite(critic.fit(obs, height, targets, 4))
+    assert all(torch.isfinite(p).all() for p in critic.net.parameters())
+    assert np.isnan(critic.fit(obs[:2], height[:2], np.full(2, np.nan), 4))  # nothing to fit
