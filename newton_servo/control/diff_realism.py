@@ -157,19 +157,3 @@ class DiffRealism:
                              self.sensed_cue[t])
             cue = self.sensed_cue[t]
         return body, cue
-
-
-def realism_summary(cfg: EnvConfig) -> str:
-    """One line naming what of the realism the differentiable model carries for `cfg`."""
-    parts = []
-    if cfg.vehicle.actuator == "rotors":
-        parts.append("rotors with motor lag")
-    if cfg.air.active:
-        parts.append("drag and wind")
-    if cfg.timing.cue_latency_steps or cfg.timing.camera_period_steps > 1:
-        parts.append(f"cue latency {cfg.timing.cue_latency_steps}, camera every {cfg.timing.camera_period_steps}")
-    if cfg.sensors != SensorConfig():
-        parts.append("sensor noise")
-    if cfg.randomization.active:
-        parts.append("randomised vehicles")
-    return ", ".join(parts) or "the ideal vehicle"

@@ -123,7 +123,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     for it in range(1, total + 1):
         t_start = time.time()
         rollout.set_parameters([p.detach().numpy() for p in params])
-        if critic is not None:
+        if critic is not None and a.critic_lambda < 0.0:  # (TD(lambda) reads every step's from the window)
             start_obs, start_height = _start_observation(rollout)
         tape = rollout.record()
         t_forward = time.time()
