@@ -9,8 +9,17 @@ selected component's moments become the cue (`finalize_cues`), so u, v, d are of
 target-coloured pixel:
 
 - `largest`: the component with the most pixels (the first in raster order on a tie);
-- `nearest`: the component whose centroid is nearest the previous cue's (tracks through a decoy that leaves the
-  target's blob), `largest` where there is no previous cue (not visible, or a fresh episode).
+- `nearest`: the component nearest the track, a reference (pixel x, y, mean depth, pixel count) kept per environment
+  in `track`: nearest in the image and in depth (the depth difference counts as f / z pixels a metre, z the
+  reference's depth, so a decoy behind the target is far from it). An episode's first frame starts the track on the
+  target (the component nearest its ground-truth projection, as a tracking benchmark's first-frame box; `largest`
+  where the target is behind the camera). The chosen component becomes the reference, unless the image has fewer
+  components than the frame before and it holds more than `merge_ratio` times the reference's pixels: then the
+  target is taken as merged with a same-colour neighbour (one that crosses behind or in front of it), whose
+  centroid is neither's. The reference is kept, the cue says the target is not seen (for at most
+  `merge_hold_frames` frames, while the component stays that large), and after the split the component nearest the
+  reference is taken. A loss keeps the reference; with none (nothing seen since the episode began) the rule is
+  `largest`.
 
 `merged` (every mask pixel, one centroid: SPEC 2's, the paper's study) does not come here.
 """
@@ -19,7 +28,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from newton_servo.kernels.cues import matches_target
+from newton_servo.kernels.cues import matches_target, project_target_centre
 
 MAX_BLOBS = 16
 BLOB_RULES = {"merged": 0, "largest": 1, "nearest": 2}
@@ -47,6 +56,45 @@ def join(labels: wp.array2d[wp.int32], env: int, a: int, b: int):
         labels[env, ra] = rb
 
 
+@wp.func
+def near_in_mask(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, q: int, qj: int, qi: int,
+                 z: float, depth_step_m: float) -> bool:
+    """Whether the earlier pixel q (row qj, column qi) is in the mask and within `depth_step_m` of depth z."""
+    return labels[env, q] >= 0 and wp.abs(depth[env, qj, qi] - z) <= depth_step_m
+
+
+@wp.func
+def largest_blob(blobs: wp.array2d[wp.vec4], env: int, count: int) -> int:
+    """The component (of the first `count` >= 1) with the most pixels, the first on a tie."""
+    best = int(0)
+    for k in range(1, count):
+        if blobs[env, k][0] > blobs[env, best][0]:
+            best = k
+    return best
+
+
+@wp.func
+def nearest_blob(blobs: wp.array2d[wp.vec4], env: int, count: int, ref: wp.vec4, depth_gate: float) -> int:
+    """The component (of the first `count`) nearest `ref` (pixel x, y, depth z [m]): the squared pixel distance plus
+    the depth difference's at f / z pixels a metre (f = `ref[3]`); -1 where every one's mean depth is more than
+    `depth_gate` z away from z."""
+    best = int(-1)
+    best_d = float(1.0e30)
+    px_per_m = ref[3] / ref[2]
+    for k in range(count):
+        b = blobs[env, k]
+        dz = b[3] / b[0] - ref[2]
+        if wp.abs(dz) > depth_gate * ref[2]:
+            continue
+        dx = b[1] / b[0] - ref[0]
+        dy = b[2] / b[0] - ref[1]
+        d2 = dx * dx + dy * dy + dz * dz * px_per_m * px_per_m
+        if d2 < best_d:
+            best_d = d2
+            best = k
+    return best
+
+
 @wp.kernel
 def select_target_blob(
     color: wp.array3d[wp.uint32],
@@ -57,27 +105,40 @@ def select_target_blob(
     target_hue_deg: float,
     hue_tol_deg: float,
     min_chroma: float,
+    depth_step_m: float,
     rule: int,
     fresh: int,
-    prev_cue: wp.array[wp.vec4],
+    min_visible_px: int,
+    merge_ratio: float,
+    merge_hold_frames: int,
+    depth_gate: float,
+    cam_xform_w: wp.array[wp.transform],
+    body_q: wp.array[wp.transform],
+    bodies_per_world: int,
+    target_body: int,
     # scratch
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
+    # state (`nearest`): the reference (pixel x, y, mean depth [m] (0: none), pixel count (0: unknown)), frames
+    # the target has not been seen while it was kept
+    track: wp.array[wp.vec4],
+    track_held: wp.array[wp.int32],
     # outputs
     moments: wp.array[wp.vec4],
     blob_count: wp.array[wp.int32],
 ):
     """One thread per environment: the mask's components in its ROI, and the selected one's moments (module doc).
-    `prev_cue` is the cue before this frame's (read here, written after by `finalize_cues`); `fresh` 1 ignores it."""
+    `fresh` 1: an episode's first frame (`nearest` starts its track on the target's ground-truth projection)."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    height = color.shape[1]
     width = color.shape[2]
     box = roi[env]
-    # pass 1: union-find over the mask, 8-connected. Of the neighbours before it in raster order, N alone joins a
-    # pixel where it is in the mask (W, NW and NE touch N); else W or NW (they touch each other), and NE.
+    # pass 1: union-find over the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours
+    # before it in raster order) whose depth is within `depth_step_m` of its own. Two of them near each other are
+    # already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
+    # W where NW is near W.
     last = wp.uint32(0)
     last_match = bool(False)  # colour 0 (nothing drawn) never matches
     for j in range(box[1], box[3] + 1):
@@ -91,16 +152,28 @@ def select_target_blob(
                 labels[env, p] = -1
                 continue
             labels[env, p] = p
+            z = depth[env, j, i]
             up = j > box[1]
-            if up and labels[env, p - width] >= 0:
+            left = i > box[0]
+            # N, W: whether each is a near mask pixel (then joined, unless already one set with one joined)
+            n_near = up and near_in_mask(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
+            zn = float(0.0)
+            if n_near:
+                zn = depth[env, j - 1, i]
                 join(labels, env, p, p - width)
-                continue
-            if i > box[0] and labels[env, p - 1] >= 0:
-                join(labels, env, p, p - 1)
-            elif up and i > box[0] and labels[env, p - width - 1] >= 0:
-                join(labels, env, p, p - width - 1)
-            if up and i < box[2] and labels[env, p - width + 1] >= 0:
-                join(labels, env, p, p - width + 1)
+            w_near = left and near_in_mask(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
+            zw = float(0.0)
+            if w_near:
+                zw = depth[env, j, i - 1]
+                if not (n_near and wp.abs(zw - zn) <= depth_step_m):
+                    join(labels, env, p, p - 1)
+            if up and left and near_in_mask(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m):
+                znw = depth[env, j - 1, i - 1]
+                if not ((n_near and wp.abs(znw - zn) <= depth_step_m) or (w_near and wp.abs(znw - zw) <= depth_step_m)):
+                    join(labels, env, p, p - width - 1)
+            if up and i < box[2] and near_in_mask(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
+                if not (n_near and wp.abs(depth[env, j - 1, i + 1] - zn) <= depth_step_m):
+                    join(labels, env, p, p - width + 1)
     # pass 2: number the components by their first pixel, sum each one's moments
     count = int(0)
     extra = int(0)
@@ -123,36 +196,63 @@ def select_target_blob(
             k = -code - 2
             if k < MAX_BLOBS:
                 blobs[env, k] = blobs[env, k] + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
+    before = blob_count[env]  # the previous frame's
     blob_count[env] = count + extra
-    if count == 0:
+    if rule != 2:  # largest
         moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        if count > 0:
+            moments[env] = blobs[env, largest_blob(blobs, env, count)]
+        return
+    # nearest: the reference (x, y, z) and its pixel count (0: unknown); z 0: no reference
+    k0 = intrinsics[env]
+    ref = track[env]
+    held = track_held[env]
+    if fresh != 0:
+        t = project_target_centre(cam_xform_w[env],
+                                  wp.transform_get_translation(body_q[env * bodies_per_world + target_body]), k0)
+        ref = wp.vec4(t[0], t[1], wp.max(t[2], 0.0), 0.0)  # the designated target (none behind the camera)
+        held = 0
+        track[env] = ref
+        track_held[env] = 0
+    moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if count == 0:
         return
     best = int(0)
-    prev = prev_cue[env]
-    if rule == 2 and fresh == 0 and prev[3] > 0.0:
-        k0 = intrinsics[env]
-        px = prev[0] * float(width) + k0[2]
-        py = prev[1] * float(height) + k0[3]
-        best_d = float(1.0e30)
-        for k in range(count):
-            b = blobs[env, k]
-            dx = b[1] / b[0] - px
-            dy = b[2] / b[0] - py
-            d2 = dx * dx + dy * dy
-            if d2 < best_d:
-                best_d = d2
-                best = k
+    if ref[2] > 0.0:
+        best = nearest_blob(blobs, env, count, wp.vec4(ref[0], ref[1], ref[2], k0[0]), depth_gate)
+        if best < 0:  # nothing at the reference's depth: the target is not seen
+            return
     else:
-        for k in range(1, count):
-            if blobs[env, k][0] > blobs[env, best][0]:
-                best = k
-    moments[env] = blobs[env, best]
+        best = largest_blob(blobs, env, count)
+    b = blobs[env, best]
+    if b[0] < float(min_visible_px):  # too small to be seen (the cue says so): the reference stays
+        moments[env] = b
+        return
+    n = count + extra
+    zb = b[3] / b[0]
+    expected = ref[3] * (ref[2] / zb) * (ref[2] / zb)  # the reference's pixels at this depth
+    if (ref[3] > 0.0 and b[0] > merge_ratio * expected and held < merge_hold_frames
+            and (n < before or (held > 0 and n <= before))):  # two became one, and have not split since
+        track_held[env] = held + 1  # merged with a neighbour: the reference stays, the target is not seen
+        return
+    moments[env] = b
+    track[env] = wp.vec4(b[1] / b[0], b[2] / b[0], zb, b[0])
+    track_held[env] = 0
 
 
-def launch_select_target_blob(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool, prev_cue,
-                              labels, blobs, moments, blob_count) -> None:
+def depth_step(pcfg) -> float:
+    """`PerceptionConfig.blob_depth_step_m` as the kernel takes it (None: no depth edge, any step)."""
+    return 1.0e30 if pcfg.blob_depth_step_m is None else float(pcfg.blob_depth_step_m)
+
+
+def launch_select_target_blob(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool,
+                              cam_xform_w, body_q, bodies_per_world: int, target_body: int, labels, blobs, track,
+                              track_held, moments, blob_count) -> None:
     """Launcher of `select_target_blob`; `pcfg` is a `PerceptionConfig` (its `blob` rule, not `merged`)."""
     wp.launch(select_target_blob, dim=color.shape[0],
               inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
-                      float(pcfg.min_chroma), BLOB_RULES[pcfg.blob], int(fresh), prev_cue],
-              outputs=[labels, blobs, moments, blob_count], device=color.device)
+                      float(pcfg.min_chroma), depth_step(pcfg), BLOB_RULES[pcfg.blob], int(fresh),
+                      int(pcfg.min_visible_px),
+                      float(pcfg.merge_ratio), int(pcfg.merge_hold_frames), float(pcfg.depth_gate), cam_xform_w, body_q,
+                      int(bodies_per_world), int(target_body), labels, blobs, track, track_held],
+              outputs=[moments, blob_count], device=color.device)

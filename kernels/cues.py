@@ -136,6 +136,16 @@ def write_target_mask(
     image[env, 0, j, i] = m
 
 
+@wp.func
+def project_target_centre(cam_xform_w: wp.transform, target_pos_w: wp.vec3, k: wp.vec4) -> wp.vec3:
+    """The target centre's ground-truth projection: pixel x, y and forward depth z [m] (x, y are 0 where z <= 0)."""
+    p = wp.transform_point(wp.transform_inverse(cam_xform_w), target_pos_w)
+    z = -p[2]
+    if z <= 0.0:
+        return wp.vec3(0.0, 0.0, z)
+    return wp.vec3(k[2] + k[0] * p[0] / z, k[3] - k[1] * p[1] / z, z)
+
+
 @wp.kernel
 def mark_cues_on_target(
     cue: wp.array[wp.vec4],
@@ -164,15 +174,15 @@ def mark_cues_on_target(
     if c[3] <= 0.5:
         return
     k = intrinsics[env]
-    p = wp.transform_point(wp.transform_inverse(cam_xform_w[env]),
-                           wp.transform_get_translation(body_q[env * bodies_per_world + target_body]))
-    z = -p[2]
+    target_w = wp.transform_get_translation(body_q[env * bodies_per_world + target_body])
+    q = project_target_centre(cam_xform_w[env], target_w, k)
+    z = q[2]
     r = target_radius_m * target_scale[env]
     if z <= r:
         return
     s = 1.0 / wp.sqrt(z * z - r * r)
-    dx = (c[0] * float(width) + k[2] - (k[2] + k[0] * p[0] / z)) / (k[0] * r * s)
-    dy = (c[1] * float(height) + k[3] - (k[3] - k[1] * p[1] / z)) / (k[1] * r * s)
+    dx = (c[0] * float(width) + k[2] - q[0]) / (k[0] * r * s)
+    dy = (c[1] * float(height) + k[3] - q[1]) / (k[1] * r * s)
     if dx * dx + dy * dy <= 1.0:
         on_target[env] = 1.0
 

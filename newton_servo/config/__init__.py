@@ -122,7 +122,19 @@ class PerceptionConfig:
     """Nearest forward depth the rasteriser draws [m]."""
     blob: BlobRule = "merged"
     """Which target-coloured pixels make the cue: `merged` (all of them, one centroid: SPEC 2's, the paper's), or one
-    8-connected component of the mask: `largest`, or `nearest` the previous cue (`newton_servo.kernels.components`)."""
+    8-connected component of the mask: `largest`, or `nearest` the track (`newton_servo.kernels.components`)."""
+    blob_depth_step_m: float | None = 0.3
+    """`largest` and `nearest`: neighbouring mask pixels whose depths differ by more than this are not joined, so a
+    same-colour object in front of another is a component of its own [m] (None: the mask's plain components)."""
+    merge_ratio: float = 1.5
+    """`nearest`: a selected component with more than this many times the track's pixels is taken as the target
+    merged with a same-colour neighbour; the track then keeps its reference (for at most `merge_hold_frames`)."""
+    merge_hold_frames: int = 100
+    """`nearest`: the most consecutive frames the track keeps its reference while the target is not seen in a merge
+    or at its depth [frames]; then it gives the reference up (the largest component next)."""
+    depth_gate: float = 0.2
+    """`nearest`: a component whose mean depth is more than this fraction of the reference's away from it is not the
+    target (a same-colour object in front of it or behind it)."""
 
 
 @dataclass(frozen=True)
@@ -259,6 +271,10 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (cfg.sim.max_episode_steps >= 1, f"sim.episode_length_s gives no policy step: {cfg.sim.episode_length_s}"),
         (cfg.sim.solver in choices(SolverKind), f"sim.solver must be xpbd or semi_implicit, got '{cfg.sim.solver}'"),
         (cfg.perception.depth_range_m > 0.0, f"perception.depth_range_m must be positive, got {cfg.perception.depth_range_m}"),
+        (cfg.perception.merge_ratio > 1.0, f"perception.merge_ratio must be above 1, got {cfg.perception.merge_ratio}"),
+        (cfg.perception.merge_hold_frames >= 0, f"perception.merge_hold_frames must be >= 0, got {cfg.perception.merge_hold_frames}"),
+        (cfg.perception.blob_depth_step_m is None or cfg.perception.blob_depth_step_m > 0.0, f"perception.blob_depth_step_m must be positive (or null), got {cfg.perception.blob_depth_step_m}"),
+        (cfg.perception.depth_gate > 0.0, f"perception.depth_gate must be positive, got {cfg.perception.depth_gate}"),
         (cfg.perception.min_visible_px >= 1, f"perception.min_visible_px must be at least 1, got {cfg.perception.min_visible_px}"),
         (0.0 < cfg.task.action_limit <= 1.0, f"task.action_limit must be in (0, 1], got {cfg.task.action_limit}"),
         (0.0 <= cfg.task.smoothing_alpha < 1.0, f"task.smoothing_alpha must be in [0, 1), got {cfg.task.smoothing_alpha}"),

@@ -257,7 +257,7 @@ class ServoEnv(VecEnv):
               fresh: bool = True) -> TensorDict:
         """Put every drone and target at the given poses (arrays of num_envs rows, world frame, [m], [m/s],
         [rad/s]) and refresh the cues and observations. For tests, scripted evaluations and replays; `fresh` False
-        takes the frame as the next of a sequence (a `nearest` blob rule then tracks from the previous cue)."""
+        takes the frame as the next of a sequence (a `nearest` blob rule then goes on with its track)."""
         n, sv = self.num_envs, self.servo
         state = self.states[0]
         q = state.body_q.numpy()

@@ -76,12 +76,16 @@ class Perception(ABC):
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
         self.full_frame = False
         """Draw every pixel at each step (a policy that sees the image needs them), not only the target's region."""
-        self.labels = self.blobs = self.blob_count = None
+        self.labels = self.blobs = self.blob_count = self.track = self.track_held = None
         if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
             self.labels = wp.zeros((num_envs, self.height * self.width), dtype=wp.int32, device=device)
             self.blobs = wp.zeros((num_envs, MAX_BLOBS), dtype=wp.vec4, device=device)
             self.blob_count = wp.zeros(num_envs, dtype=wp.int32, device=device)
             """(N,) the mask's 8-connected components in each image (those past MAX_BLOBS included)."""
+            self.track = wp.zeros(num_envs, dtype=wp.vec4, device=device)
+            """(N,) `nearest`'s reference: pixel x, y, mean depth [m], pixel count (0: none yet)."""
+            self.track_held = wp.zeros(num_envs, dtype=wp.int32, device=device)
+            """(N,) frames the reference has been kept through a merge."""
 
     def write_mask(self, image: wp.array) -> None:
         """The current target-colour mask of every environment into `image` (N, 1, H, W) float32 (with `full_frame`
@@ -134,8 +138,9 @@ class Perception(ABC):
 
     def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None, fresh: bool = False) -> None:
         """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty); `fresh`: a new
-        episode's first frame, which a `nearest` blob rule takes without the previous cue."""
+        episode's first frame, on which a `nearest` blob rule starts its track."""
         mask = self.no_mask if env_mask is None else env_mask
+        sv = self.servo
         self.render(state, cam_xform_w, mask)
         if self.labels is None:
             launch_segment_target_cues(
@@ -144,11 +149,11 @@ class Perception(ABC):
             )
         else:
             launch_select_target_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg,
-                                      self.cfg, fresh, self.cue, self.labels, self.blobs, self.moments,
+                                      self.cfg, fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
+                                      self.labels, self.blobs, self.track, self.track_held, self.moments,
                                       self.blob_count)
             launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
                                  self.pixel_count)
-        sv = self.servo
         launch_mark_cues_on_target(self.cue, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
                                    self.intrinsics, self.target_scale, sv.target_radius_m, mask, self.width,
                                    self.height, self.on_target)

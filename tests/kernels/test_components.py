@@ -17,23 +17,65 @@ RED = pack_rgb((1.0, 0.0, 0.0))
 H, W = 12, 16
 
 
-def _run(mask, depth, roi, rule, prev=None, fresh=False, k=(20.0, 20.0, W / 2, H / 2)):
-    n = mask.shape[0]
-    color = np.where(mask, RED, 0).astype(np.uint32)
-    arr = lambda x, dt: wp.array(x, dtype=dt)  # noqa: E731
-    prev_cue = np.zeros((n, 4), np.float32) if prev is None else prev
-    out = {"labels": wp.zeros((n, H * W), dtype=wp.int32), "blobs": wp.zeros((n, MAX_BLOBS), dtype=wp.vec4),
-           "moments": wp.zeros(n, dtype=wp.vec4), "count": wp.zeros(n, dtype=wp.int32)}
-    launch_select_target_blob(arr(color, wp.uint32), arr(depth, wp.float32), arr(roi, wp.vec4i),
-                              wp.empty(0, dtype=wp.int32), arr(np.tile(np.array(k, np.float32), (n, 1)), wp.vec4), 0.0,
-                              PerceptionConfig(blob=rule), fresh, arr(prev_cue, wp.vec4), out["labels"], out["blobs"],
-                              out["moments"], out["count"])
-    return {k_: v.numpy() for k_, v in out.items()}
+def _targets(n, target_px=None, z=2.0, k=(20.0, 20.0, W / 2, H / 2)):
+    """Camera transforms (identity: the camera frame is the world's, looking down -z) and target bodies (one body a
+    world) that put the target's centre at pixel `target_px` (x, y) at forward depth z; the image centre by default."""
+    x, y = (k[2], k[3]) if target_px is None else target_px
+    pos = np.array([(x - k[2]) * z / k[0], -(y - k[3]) * z / k[1], -z], np.float32)
+    body_q = np.tile(np.array([*pos, 0.0, 0.0, 0.0, 1.0], np.float32), (n, 1))
+    cam = np.tile(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], np.float32), (n, 1))
+    return wp.array(cam, dtype=wp.transform), wp.array(body_q, dtype=wp.transform)
 
 
-def _components(mask, depth):
-    """scipy's 8-connected components, ordered by their first pixel in raster order: moments (count, sx, sy, sd)."""
-    lab, n = ndimage.label(mask, structure=np.ones((3, 3)))
+class Tracker:
+    """`select_target_blob` over a sequence of frames of n environments, its state kept between them."""
+
+    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), **pcfg):
+        self.n, self.k, self.cfg = n, k, PerceptionConfig(blob=rule, **pcfg)
+        self.labels = wp.zeros((n, H * W), dtype=wp.int32)
+        self.blobs = wp.zeros((n, MAX_BLOBS), dtype=wp.vec4)
+        self.track = wp.zeros(n, dtype=wp.vec4)
+        self.held = wp.zeros(n, dtype=wp.int32)
+        self.moments = wp.zeros(n, dtype=wp.vec4)
+        self.count = wp.zeros(n, dtype=wp.int32)
+
+    def __call__(self, mask, depth, roi=None, fresh=False, target_px=None, target_z=2.0):
+        n = self.n
+        color = np.where(mask, RED, 0).astype(np.uint32)
+        roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32) if roi is None else roi
+        cam, body_q = _targets(n, target_px, target_z, self.k)
+        launch_select_target_blob(wp.array(color, dtype=wp.uint32), wp.array(depth, dtype=wp.float32),
+                                  wp.array(roi, dtype=wp.vec4i), wp.empty(0, dtype=wp.int32),
+                                  wp.array(np.tile(np.array(self.k, np.float32), (n, 1)), dtype=wp.vec4), 0.0,
+                                  self.cfg, fresh, cam, body_q, 1, 0, self.labels, self.blobs, self.track, self.held,
+                                  self.moments, self.count)
+        return {"moments": self.moments.numpy(), "count": self.count.numpy(), "blobs": self.blobs.numpy(),
+                "track": self.track.numpy()}
+
+
+def _run(mask, depth, roi, rule, **pcfg):
+    return Tracker(mask.shape[0], rule, **pcfg)(mask, depth, roi)
+
+
+def _components(mask, depth, step=None):
+    """The 8-connected components (neighbours joined where their depths differ by at most `step`; scipy's
+    `ndimage.label` without one), ordered by their first pixel in raster order: moments (count, sx, sy, sd)."""
+    if step is None:
+        lab, n = ndimage.label(mask, structure=np.ones((3, 3)))
+    else:  # a breadth-first search over the pixel graph
+        lab, n = np.zeros(mask.shape, int), 0
+        for j0, i0 in zip(*np.nonzero(mask), strict=True):
+            if lab[j0, i0]:
+                continue
+            n += 1
+            lab[j0, i0], todo = n, [(j0, i0)]
+            while todo:
+                j, i = todo.pop()
+                for jj in range(max(j - 1, 0), min(j + 2, mask.shape[0])):
+                    for ii in range(max(i - 1, 0), min(i + 2, mask.shape[1])):
+                        if mask[jj, ii] and not lab[jj, ii] and abs(depth[jj, ii] - depth[j, i]) <= step:
+                            lab[jj, ii] = n
+                            todo.append((jj, ii))
     jj, ii = np.mgrid[:mask.shape[0], :mask.shape[1]]
     comps = []
     for c in range(1, n + 1):
@@ -43,23 +85,29 @@ def _components(mask, depth):
     return [m for _, m in sorted(comps, key=lambda t: t[0])]
 
 
-@pytest.mark.parametrize("kind,density", [("random", 0.15), ("random", 0.35), ("random", 0.55), ("grid", 0.8)])
-def test_components_match_scipy_label_with_8_connectivity(kind, density):
+@pytest.mark.parametrize("kind,density,step", [("random", 0.15, None), ("random", 0.35, None), ("random", 0.55, None),
+                                               ("grid", 0.8, None), ("random", 0.55, 0.3), ("random", 0.8, 0.3)])
+def test_components_match_scipy_label_with_8_connectivity(kind, density, step):
+    """Without a depth step, scipy's 8-connected labels; with one, a search that joins only neighbours whose depths
+    are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part)."""
     rng = np.random.default_rng(int(density * 100))
     n = 40
     mask = rng.random((n, H, W)) < density
     if kind == "grid":  # isolated pixels, two apart: more components than are kept
         mask[:, 1::2, :] = False
         mask[:, :, 1::2] = False
-    depth = rng.uniform(1, 4, (n, H, W)).astype(np.float32)
+    if step is None:
+        depth = rng.uniform(1, 4, (n, H, W)).astype(np.float32)
+    else:
+        depth = (1.0 + 0.25 * rng.integers(0, 3, (n, H, W)) + rng.uniform(-0.02, 0.02, (n, H, W))).astype(np.float32)
     roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32)
     roi[n // 2:] = [3, 2, 12, 9]  # the second half: a ROI inside the frame (nothing outside it counts)
-    got = _run(mask, depth, roi, "largest")
+    got = _run(mask, depth, roi, "largest", blob_depth_step_m=step)
     for e in range(n):
         x0, y0, x1, y1 = roi[e]
         sub = np.zeros_like(mask[e])
         sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
-        comps = _components(sub, depth[e])
+        comps = _components(sub, depth[e], step)
         assert got["count"][e] == len(comps)
         kept = comps[:MAX_BLOBS]
         np.testing.assert_allclose(got["blobs"][e, :len(kept)], np.array(kept).reshape(-1, 4), rtol=1e-5)
@@ -71,19 +119,65 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density):
     assert got["count"].max() > MAX_BLOBS or kind != "grid"  # the grid overflows the kept components
 
 
-def test_nearest_takes_the_blob_nearest_the_previous_cue_and_largest_without_one():
-    mask = np.zeros((3, H, W), bool)
-    mask[:, 1:5, 1:5] = True  # 16 px, top left
-    mask[:, 7:10, 11:14] = True  # 9 px, bottom right
-    depth = np.ones((3, H, W), np.float32)
-    roi = np.tile([0, 0, W - 1, H - 1], (3, 1)).astype(np.int32)
-    k = (20.0, 20.0, W / 2, H / 2)
-    small = np.array([12.5 - k[2], 8.5 - k[3]]) / np.array([W, H])  # the small blob's centroid as a cue
-    prev = np.array([[*small, 0.5, 1.0], [*small, 0.5, 0.0], [*small, 0.5, 1.0]], np.float32)
-    got = _run(mask, depth, roi, "nearest", prev=prev, k=k)
-    assert got["moments"][0][0] == 9  # near the previous cue
-    assert got["moments"][1][0] == 16  # previous cue not visible: the largest
-    assert _run(mask, depth, roi, "nearest", prev=prev, fresh=True, k=k)["moments"][0][0] == 16  # a fresh episode
+def _squares(n, *squares):
+    """n copies of a mask with the given squares (row, column, side, depth) on a depth image."""
+    mask, depth = np.zeros((n, H, W), bool), np.full((n, H, W), 9.0, np.float32)
+    for j, i, a, z in squares:
+        mask[:, j:j + a, i:i + a] = True
+        depth[:, j:j + a, i:i + a] = z
+    return mask, depth
+
+
+def test_nearest_starts_on_the_target_then_takes_the_blob_nearest_its_track():
+    big, small = (1, 1, 4, 2.0), (7, 11, 3, 2.0)  # 16 px top left, 9 px bottom right, at the same depth
+    track = Tracker(2, "nearest")
+    # the first frame: the target (the small one) is designated by its ground-truth centre, not the largest
+    got = track(*_squares(2, big, small), fresh=True, target_px=(12.5, 8.5))
+    assert got["moments"][0][0] == 9
+    np.testing.assert_allclose(got["track"][0], [12.5, 8.5, 2.0, 9.0])
+    # the next frames follow the small one as it moves towards the big one, and a loss keeps the reference
+    assert track(*_squares(2, big, (6, 9, 3, 2.0)))["moments"][0][0] == 9
+    assert track(*_squares(2))["moments"][0][0] == 0
+    assert track(*_squares(2, big, (6, 9, 3, 2.0)))["moments"][0][1] == pytest.approx(9 * 10.5)
+    # without a reference (a target behind the camera at the start): the largest
+    fresh = Tracker(1, "nearest")
+    assert fresh(*_squares(1, big, small), fresh=True, target_z=-1.0)["moments"][0][0] == 16
+
+
+def test_nearest_tells_a_same_colour_object_by_its_depth():
+    """Two blobs as far from the reference in the image, one at its depth, one 1 m in front: the one at its depth;
+    the one in front alone (hiding the target): not seen, and the reference stays."""
+    track = Tracker(1, "nearest")
+    track(*_squares(1, (4, 6, 3, 3.0)), fresh=True, target_px=(7.5, 5.5), target_z=3.0)
+    got = track(*_squares(1, (1, 6, 3, 3.0), (7, 6, 3, 2.0)))
+    assert got["moments"][0][2] == pytest.approx(9 * 2.5)  # the upper one, at the reference's depth
+    got = track(*_squares(1, (3, 5, 4, 2.0)))
+    assert got["moments"][0][0] == 0
+    np.testing.assert_allclose(got["track"][0], [7.5, 2.5, 3.0, 9.0])
+
+
+def test_a_same_colour_object_in_front_is_its_own_component():
+    """Touching squares 1 m apart in depth: two components with a depth step, one without."""
+    mask, depth = _squares(1, (2, 2, 4, 3.0), (2, 6, 4, 2.0))
+    assert _run(mask, depth, None, "largest")["count"][0] == 2
+    assert _run(mask, depth, None, "largest", blob_depth_step_m=None)["count"][0] == 1
+
+
+def test_nearest_keeps_its_reference_through_a_merge_at_the_same_depth():
+    """A decoy at the target's depth touches it (one component of twice the pixels: not seen, the reference kept),
+    then parts on the side the merged centroid leaned to: the target is taken again, not the decoy."""
+    track = Tracker(1, "nearest")
+    target = (4, 4, 3, 2.0)
+    track(*_squares(1, target, (4, 9, 3, 2.0)), fresh=True, target_px=(5.5, 5.5))
+    merged = track(*_squares(1, target, (4, 7, 3, 2.0)))
+    assert merged["count"][0] == 1 and merged["moments"][0][0] == 0
+    np.testing.assert_allclose(merged["track"][0], [5.5, 5.5, 2.0, 9.0])
+    parted = track(*_squares(1, (4, 3, 3, 2.0), (4, 7, 3, 2.0)))  # both moved: the decoy is nearer the merged centroid
+    assert parted["moments"][0][1] == pytest.approx(9 * 4.5)
+    # the decoy gone and the target nearer, 16 px at 1.7 m (more than 1.5 x 9, less than 1.5 x 9 x (2 / 1.7)^2): no
+    # merge, for its pixels grew as the square of the inverse depth
+    near = track(*_squares(1, (4, 3, 4, 1.7)))
+    assert near["moments"][0][0] == 16
 
 
 @pytest.mark.parametrize("perception", ["rasterised", "raytraced"])
