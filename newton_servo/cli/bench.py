@@ -1,4 +1,5 @@
-"""`scripts/bench.py`: environment steps per second for each mode and environment count."""
+"""`scripts/bench.py`: environment steps per second for each mode and environment count (with `--train`, whole
+training iterations beside the environment alone)."""
 
 from __future__ import annotations
 
@@ -26,12 +27,18 @@ def main(argv: list[str]) -> int:
                    help="blob rules of the cue to measure side by side (e.g. merged nearest: each as a share of merged)")
     p.add_argument("--memory", action="store_true",
                    help="measure the memory of training runs of --counts environments against the estimate instead")
+    p.add_argument("--train", action="store_true",
+                   help="measure whole PPO iterations (collection + update) of the main job's recipe at --counts "
+                        "environments beside the environment alone instead")
+    p.add_argument("--iterations", type=positive_int, default=6, help="--train: measured iterations per count")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
     machine = machine_name(device)
     if args.memory:
         return _memory(args, device, machine)
+    if args.train:
+        return _train(args, device, machine)
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
@@ -56,6 +63,19 @@ def _memory(args, device: str, machine: str) -> int:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})
     print(memory.format_rows(rows, machine))
+    return 0
+
+
+def _train(args, device: str, machine: str) -> int:
+    from newton_servo.tools.train_bench import format_train_rows, run_train_bench  # noqa: PLC0415
+
+    print(f"[newton-servo] training iterations on {device}: {machine}", flush=True)
+    rows = run_train_bench(device, counts=args.counts, iterations=args.iterations, min_s=args.seconds,
+                           progress=lambda s: print(s, flush=True))
+    if args.json:
+        atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
+                                      "rows": rows})
+    print(format_train_rows(rows, machine))
     return 0
 
 

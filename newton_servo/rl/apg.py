@@ -29,6 +29,7 @@ from newton_servo.kernels.records import OBS_FULL_DIM
 from newton_servo.rl.critic import Critic, lambda_returns
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.export import export_actor
+from newton_servo.rl.selection import BEST
 from newton_servo.rl.train_config import TrainConfig, recorded_config
 from newton_servo.runio import RunError, atomic_torch_save, atomic_write_json, git_revision, write_curves
 
@@ -120,6 +121,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     total, history, t0 = cfg.total_iterations, [], time.time()
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")
+    best = BestWindows(cfg.selection_window) if cfg.policy_selection == "best" else None
     for it in range(1, total + 1):
         t_start = time.time()
         rollout.set_parameters([p.detach().numpy() for p in params])
@@ -173,12 +175,35 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         if it % cfg.save_interval == 0 or it == total or stop:
             load_parameters(actor, [m.numpy() for m in average])
             _save(actor, meta, run_dir, it)
+        if best is not None:
+            best.offer(history, average, actor, meta, run_dir, it)
         if stop:
             break
     wall = time.time() - t0
     write_curves(run_dir, history)
+    if best is not None and best.iteration:  # the run's policy is its best (`run_policy`)
+        load_parameters(actor, best.params)
     export_actor(actor, run_dir)
     return APGResult(run_dir, it, wall, it * cfg.steps_per_iteration, history)
+
+
+class BestWindows:
+    """`policy_selection = 'best'` for APG and SHAC: the averaged policy scored by the mean window return of the last
+    `window` iterations (the differentiable model's own measure; no evaluation episode is spent), saved as
+    `model_best.pt` whenever the score beats the best so far, as PPO's `BestPolicy` does with its episode reward."""
+
+    def __init__(self, window: int):
+        self.window, self.score, self.iteration, self.params = int(window), -np.inf, 0, None
+
+    def offer(self, history: list[dict], average, actor, meta: dict, run_dir: pathlib.Path, it: int) -> None:
+        rows = history[-self.window:]
+        score = float(np.mean([r["window_return"] for r in rows])) if len(rows) == self.window else -np.inf
+        if not score > self.score:
+            return
+        self.score, self.iteration, self.params = score, it, [m.numpy().copy() for m in average]
+        load_parameters(actor, self.params)
+        selection = {"iteration": it, "score": score, "window": self.window, "key": "window_return"}
+        _save(actor, dict(meta, selection=selection), run_dir, it, path=run_dir / BEST)
 
 
 def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -220,7 +245,9 @@ def _start_observation(rollout: PolicyRollout) -> tuple[np.ndarray, np.ndarray]:
     return rollout.obs[0].numpy().copy(), rollout.body[0]["pos_w"].numpy()[:, 2].copy()
 
 
-def _save(actor, meta: dict, run_dir: pathlib.Path, iteration: int) -> None:
-    """A checkpoint in PPO's format, as far as the evaluation reads it (the actor and the record)."""
+def _save(actor, meta: dict, run_dir: pathlib.Path, iteration: int, path: pathlib.Path | None = None) -> None:
+    """A checkpoint in PPO's format, as far as the evaluation reads it (the actor and the record); `path` default
+    `model_<iteration>.pt`."""
     atomic_torch_save({"actor_state_dict": actor.state_dict(), "iter": iteration,
-                       "infos": {"newton_servo": dict(meta, iteration=iteration)}}, run_dir / f"model_{iteration}.pt")
+                       "infos": {"newton_servo": dict(meta, iteration=iteration)}},
+                      path or run_dir / f"model_{iteration}.pt")

@@ -3,7 +3,8 @@
 Added to rsl-rl's loop: the curriculum applied at the start of every iteration (and logged), episode
 statistics taken from the environment's device-side accumulators (no per-step host sync), atomic
 checkpoints that carry the curriculum progress and the run's config, a one-line progress report, and a
-stop flag checked between iterations. The rollout is rsl-rl's; the update is rsl-rl's PPO, replayed as
+stop flag checked between iterations. The rollout is rsl-rl's loop as one body (`newton_servo.rl.rollout`,
+replayed as one CUDA graph where `ppo.cuda_graph_rollout` asks); the update is rsl-rl's PPO, replayed as
 one CUDA graph on a single GPU (`newton_servo.rl.ppo_graph.GraphedPPO`). What is recorded of each iteration
 is `newton_servo.rl.logger.IterationLog`'s job.
 """
@@ -19,6 +20,7 @@ from rsl_rl.runners import OnPolicyRunner
 from newton_servo.devices import dist_info
 from newton_servo.rl.curriculum import CurriculumConfig, progress, task_params
 from newton_servo.rl.logger import IterationLog
+from newton_servo.rl.rollout import Rollout
 from newton_servo.runio import atomic_torch_save, write_curves
 
 
@@ -43,6 +45,7 @@ class ServoRunner(OnPolicyRunner):
         self.iteration_hooks: list = []  # hook(runner, iteration) after every iteration
         self.entropy_schedule = None  # iteration -> the entropy bonus's weight of its update (None: constant)
         self.train_wall_s = 0.0
+        self.graph_rollout = False  # the collection replayed as one CUDA graph (`newton_servo.rl.rollout`)
 
     def _configure_multi_gpu(self) -> None:
         """rsl-rl's multi-GPU set-up, with gloo for CPU ranks (rsl-rl itself only knows NCCL on CUDA)."""
@@ -96,6 +99,7 @@ class ServoRunner(OnPolicyRunner):
         log = IterationLog(env, self.logger.writer, cfg["num_steps_per_env"],
                            cfg["num_steps_per_env"] * env.num_envs * self.gpu_world_size, self.print_every,
                            self.gpu_global_rank == 0)
+        rollout = Rollout(env, alg, log, cfg["num_steps_per_env"], graph=self.graph_rollout)
         t_start = time.time()
         for it in range(start, total):
             t0 = time.time()
@@ -104,12 +108,7 @@ class ServoRunner(OnPolicyRunner):
             env.set_task_params(params)
             with torch.inference_mode():
                 log.begin()
-                for _ in range(cfg["num_steps_per_env"]):
-                    actions = alg.act(obs)
-                    obs, rewards, dones, extras = env.step(actions.to(env.device))
-                    obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-                    alg.process_env_step(obs, rewards, dones, extras)
-                    log.add_step()
+                obs = rollout.collect(obs)
                 t1 = time.time()
                 alg.compute_returns(obs)
             if self.entropy_schedule is not None:

@@ -86,7 +86,7 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
     check_run_fits(cfg)  # before anything is allocated or written
     if not resume and rank == 0:  # the run keeps its scene: the folder evaluates and resumes on any machine
         cfg = _keep_scene(cfg, run_dir)
-    runner = _make_runner(cfg, run_dir, print_every, quiet)
+    runner = make_runner(cfg, run_dir, print_every, quiet)
     if on_runner is not None:
         on_runner(runner)
     runner.iteration_hooks.extend(hooks)
@@ -122,7 +122,7 @@ def _best_policy(cfg: TrainConfig, run_dir: pathlib.Path, runner: ServoRunner, r
     return best
 
 
-def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quiet: bool) -> ServoRunner:
+def make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quiet: bool) -> ServoRunner:
     """The environment (with this rank's seed) and the runner over it."""
     world, rank, _ = dist_info()
     seed = rank_seed(cfg.seed, rank)
@@ -142,6 +142,7 @@ def _make_runner(cfg: TrainConfig, run_dir: pathlib.Path, print_every: int, quie
                              meta, print_every=print_every)
     finally:
         sys.stdout = stdout
+    runner.graph_rollout = cfg.ppo.cuda_graph_rollout
     if cfg.ppo.entropy_anneal_fraction > 0.0:
         total = runner.total_iterations
         runner.entropy_schedule = lambda it: cfg.ppo.entropy_coef_at(it, total)

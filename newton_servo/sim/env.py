@@ -190,10 +190,12 @@ class ServoEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs_out[self._flip]
 
-    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """Advance every environment by one policy step (decimation physics substeps)."""
+    def step(self, actions: torch.Tensor, live: bool = False) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Advance every environment by one policy step (decimation physics substeps). `live`: launch the step's
+        kernels one by one even where the step has a graph (for a caller capturing it into a CUDA graph of its own:
+        a graph cannot be launched on a capturing stream)."""
         self.actions_t.copy_(actions)
-        if self._graph is not None:
+        if self._graph is not None and not live:
             wp.capture_launch(self._graph)
         else:
             self._simulate()

@@ -119,6 +119,33 @@ def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, lam, tmp_pat
         assert all(np.isfinite(h["critic_loss"]) for h in result.history)
 
 
+def test_best_selection_keeps_the_policy_of_the_best_windows(tmp_path):
+    """`policy_selection = 'best'`: `model_best.pt` holds the averaged policy of the iteration whose mean window return
+    over the selection window was the run's highest; it is the run's policy, and policy.pt exports it."""
+    from newton_servo.rl.selection import run_policy
+
+    cfg = apply_overrides(TrainConfig(), {"algorithm": "shac", "env.num_envs": 8, "apg.horizon": 8, "iterations": 6,
+                                          "save_interval": 1, "apg.critic_warmup": 1, "policy_selection": "best",
+                                          "selection_window": 2, "apg.learning_rate": 0.05})
+    result = train_apg(cfg, tmp_path / "run", quiet=True)
+    run = tmp_path / "run"
+    assert run_policy(run) == run / "model_best.pt"
+    chosen = PolicyAgent(run / "model_best.pt", "cpu").meta["selection"]
+    w = [h["window_return"] for h in result.history]
+    scores = {it: (w[it - 2] + w[it - 1]) / 2 for it in range(2, 7)}
+    assert chosen["iteration"] == max(scores, key=scores.get)
+    assert chosen["score"] == pytest.approx(max(scores.values()))
+    best = actor_parameters(PolicyAgent(run / "model_best.pt", "cpu").actor)
+    same = actor_parameters(PolicyAgent(run / f"model_{chosen['iteration']}.pt", "cpu").actor)
+    assert all(np.array_equal(a, b) for a, b in zip(best, same, strict=True))  # the averaged policy of that iteration
+    from tensordict import TensorDict
+
+    exported = torch.jit.load(str(run / "policy.pt"))
+    obs = torch.randn(5, 12)
+    actor = PolicyAgent(run / "model_best.pt", "cpu").actor
+    torch.testing.assert_close(exported(obs), actor(TensorDict({"policy": obs}, batch_size=[5])))
+
+
 def test_apg_refuses_what_its_model_does_not_hold(tmp_path):
     cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.timing.action_latency_steps": 1})
     with pytest.raises(RunError, match="action_latency_steps"):

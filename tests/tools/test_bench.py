@@ -41,3 +41,20 @@ def test_bench_measures_blob_rules_side_by_side(tmp_path, repo_root):
     assert rows == [("physics", "merged"), ("rasterised", "merged"), ("rasterised", "nearest")]  # physics has no cue
     line = next(x for x in r.stdout.splitlines() if x.startswith("| rasterised | ideal | nearest | 8 |"))
     assert line.rstrip().endswith("% |")  # its share of merged's env-steps/s
+
+
+def test_bench_train_measures_whole_iterations_beside_the_environment(tmp_path, repo_root):
+    """`--train`: the main job's recipe trains a few iterations; its row holds the environment's own env-steps/s, the
+    rollout's with the actor, and whole iterations' (collection + update), consistent with one another."""
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, "scripts/bench.py", "--train", "--device", "cpu", "--counts", "16",
+                        "--iterations", "2", "--seconds", "0.05", "--json", str(out)], cwd=repo_root,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["num_envs"] == 16 and row["samples_per_iteration"] == 16 * 24 and row["iterations"] == 2
+    assert row["collect_ms"] > 0 and row["update_ms"] > 0
+    assert row["iteration_ms"] >= max(row["collect_ms"], row["update_ms"])
+    assert row["train_env_steps_per_s"] < row["rollout_env_steps_per_s"]  # the update costs time
+    assert row["env_env_steps_per_s"] > 0 and row["policy_env_steps_per_s"] > 0
+    assert any(x.startswith("| 16 |") for x in r.stdout.splitlines())  # the table a person reads

@@ -1,0 +1,75 @@
+"""Whole training iterations against the environment alone (issue 30): `scripts/bench.py --train`.
+
+For each environment count, the main job's recipe (`make_train_config`'s defaults, the Visual curriculum, the
+12-D observation, rasterised) trains `warmup + iterations` PPO iterations in this process; the medians of the
+measured iterations' collection (the rollout: the policy, the environment's step, rsl-rl's storage writes) and
+update times give the training env-steps/s, beside the environment's own step (`rasterised`, the same count, the
+same device) and the rollout with the actor in the loop (`rasterised+policy`). The gap between the simulator and
+the learner is then one table: what the environment could give, what the rollout gives, what training gives.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+
+import torch
+
+from newton_servo.tools.bench import bench_one
+
+CPU_TRAIN_COUNTS = (1024,)
+CUDA_TRAIN_COUNTS = (4096, 16384)
+
+
+def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: int = 2,
+                     overrides: dict | None = None) -> dict:
+    """Train `warmup + iterations` iterations of `num_envs` environments (in a temporary run folder); the medians of
+    the last `iterations` ones."""
+    from newton_servo.rl.train import train  # noqa: PLC0415 (defers newton and rsl-rl)
+    from newton_servo.rl.train_config import make_train_config  # noqa: PLC0415
+
+    cfg = make_train_config(device, num_envs, 0, iterations=warmup + iterations, save_interval=10**6,
+                            overrides=overrides)
+    with tempfile.TemporaryDirectory() as d:
+        runner = train(cfg, f"{d}/run", quiet=True)
+    rows = runner.history[warmup:]
+    collect = statistics.median(r["collect_s"] for r in rows)
+    update = statistics.median(r["learn_s"] for r in rows)
+    iteration = statistics.median(r["collect_s"] + r["learn_s"] for r in rows)
+    samples = cfg.ppo.num_steps_per_env * num_envs
+    return {"num_envs": num_envs, "device": device, "iterations": iterations, "samples_per_iteration": samples,
+            "collect_ms": collect * 1e3, "update_ms": update * 1e3, "iteration_ms": iteration * 1e3,
+            "train_env_steps_per_s": samples / iteration, "rollout_env_steps_per_s": samples / collect,
+            "torch_threads": torch.get_num_threads()}
+
+
+def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print) -> list[dict]:
+    """For each count: the environment alone, the environment with the actor, and whole training iterations."""
+    counts = counts or (CUDA_TRAIN_COUNTS if device.startswith("cuda") else CPU_TRAIN_COUNTS)
+    rows = []
+    for n in counts:
+        env_only = bench_one("rasterised", n, device, min_s=min_s)
+        with_policy = bench_one("rasterised+policy", n, device, min_s=min_s)
+        row = measure_training(device, n, iterations=iterations)
+        row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
+                   policy_env_steps_per_s=with_policy["env_steps_per_s"])
+        rows.append(row)
+        if progress:
+            progress(f"  {n:>8} envs: environment {row['env_env_steps_per_s']:,.0f}, with the actor "
+                     f"{row['policy_env_steps_per_s']:,.0f}, training {row['train_env_steps_per_s']:,.0f} env-steps/s "
+                     f"(iteration {row['iteration_ms']:.1f} ms: collection {row['collect_ms']:.1f}, update "
+                     f"{row['update_ms']:.1f})")
+    return rows
+
+
+def format_train_rows(rows: list[dict], machine: str) -> str:
+    lines = [f"machine: {machine}", "",
+             "| envs | environment env-steps/s | with the actor | training env-steps/s | of the environment's | "
+             "iteration ms | collection ms | update ms | torch threads |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['num_envs']:,} | {r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
+                     f"{r['train_env_steps_per_s']:,.0f} | "
+                     f"{100 * r['train_env_steps_per_s'] / r['env_env_steps_per_s']:.0f} % | {r['iteration_ms']:.1f} | "
+                     f"{r['collect_ms']:.1f} | {r['update_ms']:.1f} | {r['torch_threads']} |")
+    return "\n".join(lines)

@@ -1,0 +1,98 @@
+"""`newton_servo.rl.rollout`: the rollout body is rsl-rl's collection loop (CPU: the same samples, returns and
+losses on the same seed as a verbatim copy of `OnPolicyRunner.learn`'s loop), and the replayed CUDA graph gives the
+eager body's storage (CUDA only)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from newton_servo.config import apply_overrides
+from newton_servo.rl.logger import IterationLog
+from newton_servo.rl.rollout import Rollout
+from newton_servo.rl.train import make_runner
+from newton_servo.rl.train_config import TrainConfig
+
+FIELDS = ("actions", "rewards", "dones", "values", "actions_log_prob")
+
+
+def _runner(tmp_path, name: str, device: str = "cpu"):
+    cfg = apply_overrides(TrainConfig(), {"env.num_envs": 32, "env.device": device, "iterations": 3,
+                                          "ppo.num_steps_per_env": 12, "save_interval": 100})
+    return make_runner(cfg, tmp_path / name, print_every=1, quiet=True)
+
+
+def _log(runner) -> IterationLog:
+    return IterationLog(runner.env, None, runner.cfg["num_steps_per_env"], 0, 1, False)
+
+
+def _rsl_rl_loop(runner, obs, log):
+    """rsl-rl 5.5's `OnPolicyRunner.learn` rollout, verbatim but for its NaN check and its logger (our log
+    kernel instead)."""
+    env, alg = runner.env, runner.alg
+    for _ in range(runner.cfg["num_steps_per_env"]):
+        actions = alg.act(obs)
+        obs, rewards, dones, extras = env.step(actions.to(env.device))
+        obs, rewards, dones = (obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device))
+        alg.process_env_step(obs, rewards, dones, extras)
+        log.add_step()
+    return obs
+
+
+def _snapshot(runner, log) -> dict:
+    st = runner.alg.storage
+    out = {k: getattr(st, k).clone() for k in FIELDS}
+    out["obs"] = st.observations["policy"].clone()
+    out["log"] = log.acc.clone()
+    return out
+
+
+def test_the_rollout_body_gives_rsl_rls_samples_returns_and_losses(tmp_path):
+    eager, body = _runner(tmp_path, "eager"), _runner(tmp_path, "body")
+    logs = {"eager": _log(eager), "body": _log(body)}
+    obs = {"eager": eager.env.get_observations(), "body": body.env.get_observations()}
+    rollout = Rollout(body.env, body.alg, logs["body"], body.cfg["num_steps_per_env"])
+    assert not rollout.graph  # on a CPU the body runs eagerly
+    for it in range(2):  # two iterations: the second goes on from the first's environments
+        seen = {}
+        for name, runner in (("eager", eager), ("body", body)):
+            torch.manual_seed(10 + it)
+            with torch.inference_mode():
+                logs[name].begin()
+                obs[name] = (_rsl_rl_loop(runner, obs[name], logs[name]) if name == "eager"
+                             else rollout.collect(obs[name]))
+                seen[name] = _snapshot(runner, logs[name])
+                runner.alg.compute_returns(obs[name])
+                seen[name]["returns"] = runner.alg.storage.returns.clone()
+                seen[name]["advantages"] = runner.alg.storage.advantages.clone()
+            seen[name]["loss"] = runner.alg.update()
+        assert seen["eager"]["rewards"].abs().sum() > 0 and seen["eager"]["log"].abs().sum() > 0
+        for key in (*FIELDS, "obs", "log", "returns", "advantages"):
+            torch.testing.assert_close(seen["body"][key], seen["eager"][key], rtol=0, atol=0, msg=key)
+        assert seen["body"]["loss"] == pytest.approx(seen["eager"]["loss"], rel=1e-6)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA only")
+def test_the_replayed_rollout_graph_fills_the_storage_as_the_eager_body(tmp_path):
+    """On CUDA, with each action its distribution's mean (the graph's and the eager random streams need not agree): the
+    replayed graph's samples equal the eager body's from the same environments, iteration after iteration."""
+    runs = {name: _runner(tmp_path, name, "cuda:0") for name in ("eager", "graph")}
+    logs = {name: _log(r) for name, r in runs.items()}
+    rollouts = {name: Rollout(r.env, r.alg, logs[name], r.cfg["num_steps_per_env"], graph=name == "graph")
+                for name, r in runs.items()}
+    assert rollouts["graph"].graph
+    obs = {name: r.env.get_observations() for name, r in runs.items()}
+    for r in runs.values():  # the distribution's mean as its sample: no random stream to agree on
+        dist = r.alg.actor.distribution
+        dist.sample = lambda d=dist: d._distribution.mean
+    for it in range(4):  # warm-up, capture, two replays
+        seen = {}
+        for name, runner in runs.items():
+            with torch.inference_mode():
+                logs[name].begin()
+                obs[name] = rollouts[name].collect(obs[name])
+                torch.cuda.synchronize()
+                seen[name] = _snapshot(runner, logs[name])
+            runner.alg.storage.clear()
+        for key in (*FIELDS, "obs", "log"):
+            torch.testing.assert_close(seen["graph"][key], seen["eager"][key], rtol=1e-5, atol=1e-5, msg=f"{key} {it}")
