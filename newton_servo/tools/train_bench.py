@@ -43,32 +43,37 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
             "torch_threads": torch.get_num_threads()}
 
 
-def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print) -> list[dict]:
-    """For each count: the environment alone, the environment with the actor, and whole training iterations."""
+def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print,
+                    rollout_graph: bool = False) -> list[dict]:
+    """For each count: the environment alone, the environment with the actor, and whole training iterations (with
+    `rollout_graph` on CUDA, a second training row with the rollout replayed as one CUDA graph)."""
     counts = counts or (CUDA_TRAIN_COUNTS if device.startswith("cuda") else CPU_TRAIN_COUNTS)
     rows = []
     for n in counts:
         env_only = bench_one("rasterised", n, device, min_s=min_s)
         with_policy = bench_one("rasterised+policy", n, device, min_s=min_s)
-        row = measure_training(device, n, iterations=iterations)
-        row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
-                   policy_env_steps_per_s=with_policy["env_steps_per_s"])
-        rows.append(row)
-        if progress:
-            progress(f"  {n:>8} envs: environment {row['env_env_steps_per_s']:,.0f}, with the actor "
-                     f"{row['policy_env_steps_per_s']:,.0f}, training {row['train_env_steps_per_s']:,.0f} env-steps/s "
-                     f"(iteration {row['iteration_ms']:.1f} ms: collection {row['collect_ms']:.1f}, update "
-                     f"{row['update_ms']:.1f})")
+        for graph in (False, True) if rollout_graph else (False,):
+            row = measure_training(device, n, iterations=iterations, overrides={"ppo.cuda_graph_rollout": graph})
+            row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
+                       policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph)
+            rows.append(row)
+            if progress:
+                progress(f"  {n:>8} envs{' (rollout graph)' if graph else ''}: environment "
+                         f"{row['env_env_steps_per_s']:,.0f}, with the actor {row['policy_env_steps_per_s']:,.0f}, "
+                         f"training {row['train_env_steps_per_s']:,.0f} env-steps/s (iteration "
+                         f"{row['iteration_ms']:.1f} ms: collection {row['collect_ms']:.1f}, update "
+                         f"{row['update_ms']:.1f})")
     return rows
 
 
 def format_train_rows(rows: list[dict], machine: str) -> str:
     lines = [f"machine: {machine}", "",
-             "| envs | environment env-steps/s | with the actor | training env-steps/s | of the environment's | "
+             "| envs | rollout | environment env-steps/s | with the actor | training env-steps/s | of the environment's | "
              "iteration ms | collection ms | update ms | torch threads |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['num_envs']:,} | {r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
+        lines.append(f"| {r['num_envs']:,} | {'graph' if r.get('rollout_graph') else 'eager'} | "
+                     f"{r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
                      f"{r['train_env_steps_per_s']:,.0f} | "
                      f"{100 * r['train_env_steps_per_s'] / r['env_env_steps_per_s']:.0f} % | {r['iteration_ms']:.1f} | "
                      f"{r['collect_ms']:.1f} | {r['update_ms']:.1f} | {r['torch_threads']} |")

@@ -57,4 +57,4 @@ def test_bench_train_measures_whole_iterations_beside_the_environment(tmp_path, 
     assert row["iteration_ms"] >= max(row["collect_ms"], row["update_ms"])
     assert row["train_env_steps_per_s"] < row["rollout_env_steps_per_s"]  # the update costs time
     assert row["env_env_steps_per_s"] > 0 and row["policy_env_steps_per_s"] > 0
-    assert any(x.startswith("| 16 |") for x in r.stdout.splitlines())  # the table a person reads
+    assert any(x.startswith("| 16 | eager |") for x in r.stdout.splitlines())  # the table a person reads
