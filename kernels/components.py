@@ -3,23 +3,25 @@ device (both perception paths), and a selection rule.
 
 `select_target_blob` (one thread per environment, over its ROI) labels the mask in two raster passes with a
 union-find whose roots are each component's first pixel (links go to the smaller index), then numbers the
-components in raster order of their first pixel and sums each one's moments (count, sum x, sum y, sum depth). Up to
+components in raster order of their first pixel and sums each one's moments (count, sum x, sum y, sum depth). Two
+neighbouring mask pixels are joined only where their depths differ by at most `PerceptionConfig.blob_depth_step_m`,
+so a same-colour object in front of another is a component of its own where they touch in the image. Up to
 `MAX_BLOBS` components are kept per image; pixels of further ones are left out (counted in `blob_count`). The
 selected component's moments become the cue (`finalize_cues`), so u, v, d are of one blob, not of every
 target-coloured pixel:
 
 - `largest`: the component with the most pixels (the first in raster order on a tie);
-- `nearest`: the component nearest the track, a reference (pixel x, y, mean depth, pixel count) kept per environment
-  in `track`: nearest in the image and in depth (the depth difference counts as f / z pixels a metre, z the
-  reference's depth, so a decoy behind the target is far from it). An episode's first frame starts the track on the
-  target (the component nearest its ground-truth projection, as a tracking benchmark's first-frame box; `largest`
-  where the target is behind the camera). The chosen component becomes the reference, unless the image has fewer
-  components than the frame before and it holds more than `merge_ratio` times the reference's pixels: then the
-  target is taken as merged with a same-colour neighbour (one that crosses behind or in front of it), whose
-  centroid is neither's. The reference is kept, the cue says the target is not seen (for at most
-  `merge_hold_frames` frames, while the component stays that large), and after the split the component nearest the
-  reference is taken. A loss keeps the reference; with none (nothing seen since the episode began) the rule is
-  `largest`.
+- `nearest`: a tracker. It keeps a reference per environment in `track` (pixel x, y, mean depth z, pixel count) and
+  takes the component nearest it in the image and in depth (a metre of depth counts as f / z pixels), among those
+  whose mean depth is within `depth_gate` z of it: where none is (a same-colour object hides the target), the cue
+  says the target is not seen. An episode's first frame starts the reference on the target (the component nearest
+  its ground-truth projection, as a tracking benchmark's first-frame box; none where the target is behind the
+  camera). The chosen component becomes the reference, unless the image holds fewer components than the frame
+  before and the chosen one more than `merge_ratio` times the pixels the reference would have at its depth (pixels
+  go as 1 / z^2): the target merged with a same-colour neighbour at its depth, and their centroid is neither's. The
+  reference is then kept and the cue says the target is not seen, while the component stays that large and no new
+  one appears (at most `merge_hold_frames` frames); after the split the component nearest the reference is taken. A
+  loss keeps the reference; with none, the rule is `largest`.
 
 `merged` (every mask pixel, one centroid: SPEC 2's, the paper's study) does not come here.
 """

@@ -31,6 +31,8 @@ def main(argv: list[str]) -> int:
                    help="measure whole PPO iterations (collection + update) of the main job's recipe at --counts "
                         "environments beside the environment alone instead")
     p.add_argument("--iterations", type=positive_int, default=6, help="--train: measured iterations per count")
+    p.add_argument("--threads", type=positive_int, nargs="+",
+                   help="--train: a training row per torch thread count (default: torch's own)")
     p.add_argument("--rollout-graph", action="store_true",
                    help="--train on CUDA: a second row per count with the rollout replayed as one CUDA graph")
     p.add_argument("--json", help="write the rows here")
@@ -73,7 +75,8 @@ def _train(args, device: str, machine: str) -> int:
 
     print(f"[newton-servo] training iterations on {device}: {machine}", flush=True)
     rows = run_train_bench(device, counts=args.counts, iterations=args.iterations, min_s=args.seconds,
-                           progress=lambda s: print(s, flush=True), rollout_graph=args.rollout_graph)
+                           progress=lambda s: print(s, flush=True), rollout_graph=args.rollout_graph,
+                           threads=args.threads)
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})

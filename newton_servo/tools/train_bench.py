@@ -37,23 +37,31 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
     update = statistics.median(r["learn_s"] for r in rows)
     iteration = statistics.median(r["collect_s"] + r["learn_s"] for r in rows)
     samples = cfg.ppo.num_steps_per_env * num_envs
+    threads = torch.get_num_threads()
     return {"num_envs": num_envs, "device": device, "iterations": iterations, "samples_per_iteration": samples,
             "collect_ms": collect * 1e3, "update_ms": update * 1e3, "iteration_ms": iteration * 1e3,
             "train_env_steps_per_s": samples / iteration, "rollout_env_steps_per_s": samples / collect,
-            "torch_threads": torch.get_num_threads()}
+            "torch_threads": threads}
 
 
 def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print,
-                    rollout_graph: bool = False) -> list[dict]:
+                    rollout_graph: bool = False, threads=None) -> list[dict]:
     """For each count: the environment alone, the environment with the actor, and whole training iterations (with
-    `rollout_graph` on CUDA, a second training row with the rollout replayed as one CUDA graph)."""
+    `rollout_graph` on CUDA, a second training row with the rollout replayed as one CUDA graph; with `threads`, one
+    training row per torch thread count, `torch.set_num_threads`)."""
     counts = counts or (CUDA_TRAIN_COUNTS if device.startswith("cuda") else CPU_TRAIN_COUNTS)
+    default_threads = torch.get_num_threads()
     rows = []
     for n in counts:
         env_only = bench_one("rasterised", n, device, min_s=min_s)
         with_policy = bench_one("rasterised+policy", n, device, min_s=min_s)
-        for graph in (False, True) if rollout_graph else (False,):
-            row = measure_training(device, n, iterations=iterations, overrides={"ppo.cuda_graph_rollout": graph})
+        settings = [(g, k) for g in ((False, True) if rollout_graph else (False,)) for k in (threads or (None,))]
+        for graph, k in settings:
+            torch.set_num_threads(k or default_threads)
+            try:
+                row = measure_training(device, n, iterations=iterations, overrides={"ppo.cuda_graph_rollout": graph})
+            finally:
+                torch.set_num_threads(default_threads)
             row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
                        policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph)
             rows.append(row)
@@ -68,8 +76,8 @@ def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float 
 
 def format_train_rows(rows: list[dict], machine: str) -> str:
     lines = [f"machine: {machine}", "",
-             "| envs | rollout | environment env-steps/s | with the actor | training env-steps/s | of the environment's | "
-             "iteration ms | collection ms | update ms | torch threads |",
+             "| envs | rollout | environment env-steps/s | with the actor | training env-steps/s | "
+             "of the environment's | iteration ms | collection ms | update ms | torch threads |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['num_envs']:,} | {'graph' if r.get('rollout_graph') else 'eager'} | "
