@@ -131,6 +131,31 @@ def launch_sense_proprio(body: dict, noise: tuple, step: int, renormalize: bool,
               outputs=[sensed["lin_vel_b"], sensed["ang_vel_b"], sensed["gravity_b"]], device=body["lin_vel_b"].device)
 
 
+@wp.kernel
+def delay_action(
+    source: wp.array2d[wp.float32],
+    episode_step: wp.array[wp.int32],
+    step: int,
+    latency: int,
+    # outputs
+    delayed: wp.array2d[wp.float32],
+):
+    """Step `step`'s acting action: `source`, the raw action of step `step - latency`, where the episode is that old
+    by then (`episode_step` is each environment's at the window's start), else the reset action 0 (the environment's
+    action ring starts full of zeros)."""
+    env, k = wp.tid()
+    a = float(0.0)
+    if episode_step[env] + step >= latency:
+        a = source[env, k]
+    delayed[env, k] = a
+
+
+def launch_delay_action(source, episode_step, step: int, latency: int, delayed) -> None:
+    """Launcher of `delay_action` (on the tape: the acting action's adjoint reaches the raw one)."""
+    wp.launch(delay_action, dim=delayed.shape, inputs=[source, episode_step, int(step), int(latency)],
+              outputs=[delayed], device=delayed.device)
+
+
 def launch_sense_cue(cues, step: int, history: int, episode_step, latency: int, period: int, sensed_cue) -> None:
     """Launcher of `sense_cue`."""
     wp.launch(sense_cue, dim=sensed_cue.shape[0],

@@ -7,12 +7,14 @@ Each piece is a step the `wp.Tape` runs backward or a draw fixed for the window 
   their thrusts in an array per substep;
 - drag on the tape; the wind of each step drawn before the window (its OU gusts advanced off the tape);
 - the sensed cue read, per environment, from the window's cue rows at the camera's last frame before the latency;
+- the action latency: the action that acts at step t is the raw action of step t - k (of the window before for the
+  first k steps, carried over), 0 for the first k steps of an episode, as the environment's action ring;
 - the noise of the window's steps drawn before it and added on the tape;
 - a new vehicle (mass, inertia, thrust, moments, motor time constants) drawn at each reset by the environment's
   own kernel (`newton_servo.sim.realism.Realism`), fixed for the episode.
 
-Not modelled (the trainer refuses them): proprioception latency, action latency, randomised camera pitch, focal
-length, target size or hue.
+Not modelled (the trainer refuses them): proprioception latency, randomised camera pitch, focal length, target size or
+hue.
 """
 
 from __future__ import annotations
@@ -28,7 +30,12 @@ from newton_servo.kernels.actuators import (
     launch_mix_rotors,
     launch_reset_rotors,
 )
-from newton_servo.kernels.diff_sensing import launch_draw_sensor_noise, launch_sense_cue, launch_sense_proprio
+from newton_servo.kernels.diff_sensing import (
+    launch_delay_action,
+    launch_draw_sensor_noise,
+    launch_sense_cue,
+    launch_sense_proprio,
+)
 from newton_servo.kernels.dynamics import launch_apply_body_wrench
 from newton_servo.kernels.sensing import make_sensing_consts
 from newton_servo.sim.realism import Realism
@@ -44,7 +51,7 @@ def realism_on(cfg: EnvConfig) -> bool:
 
 def unsupported_realism(cfg: EnvConfig) -> list[str]:
     """The realism fields of `cfg` the differentiable model does not carry (empty: it carries all that is on)."""
-    out = [f"timing.{f}" for f in ("proprio_latency_steps", "action_latency_steps") if getattr(cfg.timing, f) != 0]
+    out = ["timing.proprio_latency_steps"] if cfg.timing.proprio_latency_steps != 0 else []
     r = cfg.randomization
     out += [f"randomization.{f}" for f, off in (("camera_pitch_deg", (0.0, 0.0)), ("focal_scale", (1.0, 1.0)),
                                                   ("target_radius_scale", (1.0, 1.0)), ("target_hue_deg", (0.0, 0.0)))
@@ -73,6 +80,9 @@ class DiffRealism:
             raise ValueError(f"a window of {T} steps is shorter than the cue's latency and camera period need "
                              f"({self.history})")
         self.times_cue = self.history > 0
+        self.action_latency = t.action_latency_steps
+        if T < self.action_latency:
+            raise ValueError(f"a window of {T} steps is shorter than the action latency ({self.action_latency})")
         s = cfg.sensors
         self.noisy = s != SensorConfig()
         self.renormalize = s.gravity_noise_std > 0.0
@@ -92,6 +102,11 @@ class DiffRealism:
         self.gyro_bias_b = z(n, dtype=wp.vec3, grad=False)
         self.sensed = [{k: z(n, dtype=wp.vec3) for k in SENSED} for _ in range(T)] if self.noisy else None
         self.sensed_cue = [z(n, dtype=wp.vec4) for _ in range(T)] if self.times_cue else None
+        k = self.action_latency
+        self.carried_actions = [z(n, 4, grad=False) for _ in range(k)]
+        """The raw actions of the window before's last k steps (the first k steps act with them)."""
+        self.delayed_actions = [z(n, 4) for _ in range(T)] if k else []
+        self.raw_actions: list = [None] * T
         self.episode_step = wp.zeros(n, dtype=wp.int32, device=dev)
         self.episode_start = wp.zeros(n, dtype=wp.int32, device=dev)
         self.no_reset = wp.zeros(n, dtype=wp.int32, device=dev)
@@ -127,8 +142,21 @@ class DiffRealism:
             wp.copy(self.rotor[0], self.rotor[horizon * self.cfg.sim.decimation])
         if self.history:
             wp.copy(cue_rows[: self.history], cue_rows[horizon: horizon + self.history])
+        k = self.action_latency
+        for j in range(k):
+            wp.copy(self.carried_actions[j], self.raw_actions[horizon - k + j])
 
     # ------------------------------------------------------------------------------------------------
+    def delay_action(self, t: int, actions):
+        """The action that acts at step `t`, from the raw `actions` of each step (`actions` itself without latency)."""
+        k = self.action_latency
+        if not k:
+            return actions
+        self.raw_actions[t] = actions
+        source = self.raw_actions[t - k] if t >= k else self.carried_actions[t]
+        launch_delay_action(source, self.episode_step, t, k, self.delayed_actions[t])
+        return self.delayed_actions[t]
+
     def begin_step(self, t: int, wrench_b) -> None:
         """Policy step `t`, after the action processing: the rotors' thrust commands."""
         if self.rotors:

@@ -142,6 +142,8 @@ class DiffRollout:
         self.observe(0)
         for t in range(T):
             actions = self.act(t)
+            if self.realism is not None:  # the action latency's delay
+                actions = self.realism.delay_action(t, actions)
             launch_process_actions(actions, self.params, self.consts, self.rng, self.smoothed[t],
                                    self.smoothed[t + 1], self.wrench[t])
             if self.realism is not None:

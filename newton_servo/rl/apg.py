@@ -64,8 +64,8 @@ def apg_supported(cfg: TrainConfig) -> None:
     missing = unsupported_realism(env)
     if missing:
         raise RunError(f"--algorithm apg's differentiable model does not carry {', '.join(missing)}; set them to 0 "
-                       "(its rotors, drag, wind, cue latency, camera rate, sensor noise and vehicle randomisation "
-                       "are modelled)")
+                       "(its rotors, drag, wind, cue and action latency, camera rate, sensor noise and vehicle "
+                       "randomisation are modelled)")
 
 
 def initial_actor(cfg: TrainConfig):

@@ -1,6 +1,7 @@
 """Flight realism in the differentiable rollout (issue 29): the rotors' gradient against finite differences, the
-crazyflie preset's policy gradient against finite differences, the sensed cue against the environment's rule over
-windows that continue their episodes, the noise's statistics, the randomised vehicles, and what is refused."""
+crazyflie preset's policy gradient against finite differences (with an action latency too), the sensed cue and the
+acting action against the environment's rules over windows that continue their episodes, the noise's statistics,
+the randomised vehicles, and what is refused."""
 
 from __future__ import annotations
 
@@ -80,11 +81,14 @@ def _policy_rollout(cfg: EnvConfig, n: int, horizon: int) -> tuple[PolicyRollout
     return rollout, params
 
 
-def test_the_crazyflie_policy_gradient_matches_finite_differences():
+@pytest.mark.parametrize("action_latency", [0, 2])
+def test_the_crazyflie_policy_gradient_matches_finite_differences(action_latency):
     """16 steps of 8 environments under the whole crazyflie preset (rotors, lag, drag, wind, cue latency, camera
-    rate, sensor noise, randomised vehicles): the tape's directional derivative along 4 random unit directions of
-    the actor's parameters equals the central difference (the window's draws are fixed by its seed)."""
-    rollout, p0 = _policy_rollout(with_realism(EnvConfig(num_envs=8), "crazyflie"), 8, 16)
+    rate, sensor noise, randomised vehicles), and with an action latency of 2 steps: the tape's directional
+    derivative along 4 random unit directions of the actor's parameters equals the central difference (the window's
+    draws are fixed by its seed)."""
+    cfg = replace(with_realism(EnvConfig(num_envs=8), "crazyflie"), **{"timing.action_latency_steps": action_latency})
+    rollout, p0 = _policy_rollout(cfg, 8, 16)
     rng = np.random.default_rng(1)
 
     def loss(params):
@@ -134,6 +138,34 @@ def test_the_sensed_cue_follows_the_environments_latency_and_camera_rate():
             true = {key: v for key, v in true.items() if key[0] != env}
         lengths = rollout.episode_length.copy()
     assert checked == 5 * 8 * 6
+
+
+def test_the_acting_action_follows_the_environments_action_latency():
+    """Action latency 3, windows of 8 that continue their episodes: the action that acts at episode step k is the
+    actor's raw action of step k - 3 of the same episode (from the window before across a boundary), and 0 for the
+    first 3 steps of an episode (the environment's action ring), after resets too."""
+    cfg = replace(EnvConfig(num_envs=6), **{"timing.action_latency_steps": 3})
+    rollout, params = _policy_rollout(cfg, 6, 8)
+    rollout.start(5)
+    rollout.set_parameters(params)
+    raw, lengths, checked, zeros = {}, rollout.episode_length.copy(), 0, 0
+    for _ in range(5):
+        rollout.forward()
+        for t in range(8):
+            out = rollout.mlp.outputs[t].numpy().copy()
+            acting = rollout.realism.delayed_actions[t].numpy()
+            for env in range(6):
+                k = int(lengths[env]) + t
+                raw[(env, k)] = out[env]
+                want = raw[(env, k - 3)] if k >= 3 else np.zeros(4, np.float32)
+                np.testing.assert_array_equal(acting[env], want)
+                checked += 1
+                zeros += k < 3
+        done = rollout.advance()
+        for env in np.flatnonzero(done):  # a new episode: forget the old one's actions
+            raw = {key: v for key, v in raw.items() if key[0] != env}
+        lengths = rollout.episode_length.copy()
+    assert checked == 5 * 8 * 6 and zeros >= 6 * 3  # every episode's first steps were checked
 
 
 def test_sensor_noise_has_the_configured_spread_and_the_bias_walks():
@@ -188,7 +220,8 @@ def test_what_the_differentiable_model_does_not_carry_is_refused():
     crazyflie = with_realism(ideal, "crazyflie")
     assert realism_on(crazyflie) and unsupported_realism(crazyflie) == []
     apg_supported(TrainConfig(env=crazyflie, algorithm="apg"))
-    for field, value in (("timing.action_latency_steps", 1), ("timing.proprio_latency_steps", 2),
+    apg_supported(TrainConfig(env=replace(crazyflie, **{"timing.action_latency_steps": 1}), algorithm="apg"))
+    for field, value in (("timing.proprio_latency_steps", 2),
                          ("randomization.focal_scale", (0.9, 1.1))):
         bad = replace(crazyflie, **{field: value})
         with pytest.raises(RunError, match=field):
