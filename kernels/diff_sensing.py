@@ -132,6 +132,74 @@ def launch_sense_proprio(body: dict, noise: tuple, step: int, renormalize: bool,
 
 
 @wp.kernel
+def sense_delayed_proprio(
+    rows_lin_vel_b: wp.array2d[wp.vec3],
+    rows_ang_vel_b: wp.array2d[wp.vec3],
+    rows_gravity_b: wp.array2d[wp.vec3],
+    velocity_noise: wp.array2d[wp.vec3],
+    gyro_noise: wp.array2d[wp.vec3],
+    gravity_noise: wp.array2d[wp.vec3],
+    step: int,
+    latency: int,
+    episode_step: wp.array[wp.int32],
+    renormalize: int,
+    # outputs
+    sensed_lin_vel_b: wp.array[wp.vec3],
+    sensed_ang_vel_b: wp.array[wp.vec3],
+    sensed_gravity_b: wp.array[wp.vec3],
+):
+    """Step `step`'s sensed body velocity, rates and gravity direction under a proprioception latency k: the true ones
+    of step `step - k`, or of the episode's first step where that is before it (`episode_step` is each
+    environment's at the window's start), plus this step's noise. The rows hold window step s at row k + s (rows 0..k-1:
+    the window before's last k)."""
+    env = wp.tid()
+    s = wp.max(step - latency, -episode_step[env])
+    r = latency + s
+    sensed_lin_vel_b[env] = rows_lin_vel_b[r, env] + velocity_noise[step, env]
+    sensed_ang_vel_b[env] = rows_ang_vel_b[r, env] + gyro_noise[step, env]
+    g = rows_gravity_b[r, env] + gravity_noise[step, env]
+    if renormalize != 0:
+        g = wp.normalize(g)
+    sensed_gravity_b[env] = g
+
+
+@wp.kernel
+def copy_proprio_row(
+    lin_vel_b: wp.array[wp.vec3],
+    ang_vel_b: wp.array[wp.vec3],
+    gravity_b: wp.array[wp.vec3],
+    row: int,
+    # outputs
+    rows_lin_vel_b: wp.array2d[wp.vec3],
+    rows_ang_vel_b: wp.array2d[wp.vec3],
+    rows_gravity_b: wp.array2d[wp.vec3],
+):
+    """The body state of one step into row `row` of the proprioception rows (on the tape)."""
+    env = wp.tid()
+    rows_lin_vel_b[row, env] = lin_vel_b[env]
+    rows_ang_vel_b[row, env] = ang_vel_b[env]
+    rows_gravity_b[row, env] = gravity_b[env]
+
+
+def launch_sense_delayed_proprio(rows: dict, noise: tuple, step: int, latency: int, episode_step, renormalize: bool,
+                                 sensed: dict) -> None:
+    """Launcher of `sense_delayed_proprio`; `rows` and `sensed` hold the arrays by name (`lin_vel_b`, `ang_vel_b`,
+    `gravity_b`), `noise` the (velocity, gyro, gravity) noise of the window."""
+    out = [sensed["lin_vel_b"], sensed["ang_vel_b"], sensed["gravity_b"]]
+    rows_ = [rows["lin_vel_b"], rows["ang_vel_b"], rows["gravity_b"]]
+    wp.launch(sense_delayed_proprio, dim=out[0].shape[0],
+              inputs=[*rows_, *noise, int(step), int(latency), episode_step, int(renormalize)], outputs=out,
+              device=out[0].device)
+
+
+def launch_copy_proprio_row(body: dict, row: int, rows: dict) -> None:
+    """Launcher of `copy_proprio_row`."""
+    wp.launch(copy_proprio_row, dim=body["lin_vel_b"].shape[0],
+              inputs=[body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], int(row)],
+              outputs=[rows["lin_vel_b"], rows["ang_vel_b"], rows["gravity_b"]], device=body["lin_vel_b"].device)
+
+
+@wp.kernel
 def delay_action(
     source: wp.array2d[wp.float32],
     episode_step: wp.array[wp.int32],

@@ -9,12 +9,13 @@ Each piece is a step the `wp.Tape` runs backward or a draw fixed for the window 
 - the sensed cue read, per environment, from the window's cue rows at the camera's last frame before the latency;
 - the action latency: the action that acts at step t is the raw action of step t - k (of the window before for the
   first k steps, carried over), 0 for the first k steps of an episode, as the environment's action ring;
+- the proprioception latency: the sensed body state of step t is the true one of step t - k (from the window before,
+  carried over), the episode's first before its start, plus step t's noise;
 - the noise of the window's steps drawn before it and added on the tape;
 - a new vehicle (mass, inertia, thrust, moments, motor time constants) drawn at each reset by the environment's
   own kernel (`newton_servo.sim.realism.Realism`), fixed for the episode.
 
-Not modelled (the trainer refuses them): proprioception latency, randomised camera pitch, focal length, target size or
-hue.
+Not modelled (the trainer refuses them): randomised camera pitch, focal length, target size or hue.
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ from newton_servo.kernels.actuators import (
     launch_reset_rotors,
 )
 from newton_servo.kernels.diff_sensing import (
+    launch_copy_proprio_row,
     launch_delay_action,
     launch_draw_sensor_noise,
     launch_sense_cue,
+    launch_sense_delayed_proprio,
     launch_sense_proprio,
 )
 from newton_servo.kernels.dynamics import launch_apply_body_wrench
@@ -51,9 +54,8 @@ def realism_on(cfg: EnvConfig) -> bool:
 
 def unsupported_realism(cfg: EnvConfig) -> list[str]:
     """The realism fields of `cfg` the differentiable model does not carry (empty: it carries all that is on)."""
-    out = ["timing.proprio_latency_steps"] if cfg.timing.proprio_latency_steps != 0 else []
     r = cfg.randomization
-    out += [f"randomization.{f}" for f, off in (("camera_pitch_deg", (0.0, 0.0)), ("focal_scale", (1.0, 1.0)),
+    out = [f"randomization.{f}" for f, off in (("camera_pitch_deg", (0.0, 0.0)), ("focal_scale", (1.0, 1.0)),
                                                   ("target_radius_scale", (1.0, 1.0)), ("target_hue_deg", (0.0, 0.0)))
             if tuple(getattr(r, f)) != off]
     return out
@@ -80,9 +82,10 @@ class DiffRealism:
             raise ValueError(f"a window of {T} steps is shorter than the cue's latency and camera period need "
                              f"({self.history})")
         self.times_cue = self.history > 0
-        self.action_latency = t.action_latency_steps
-        if T < self.action_latency:
-            raise ValueError(f"a window of {T} steps is shorter than the action latency ({self.action_latency})")
+        self.action_latency, self.proprio_latency = t.action_latency_steps, t.proprio_latency_steps
+        if T < max(self.action_latency, self.proprio_latency):
+            raise ValueError(f"a window of {T} steps is shorter than the action or proprioception latency "
+                             f"({self.action_latency}, {self.proprio_latency})")
         s = cfg.sensors
         self.noisy = s != SensorConfig()
         self.renormalize = s.gravity_noise_std > 0.0
@@ -100,7 +103,10 @@ class DiffRealism:
         self.noise = tuple(z(T, n, dtype=wp.vec3, grad=False) for _ in range(3))
         """The window's (velocity, gyro, gravity) noise, (T, N) each."""
         self.gyro_bias_b = z(n, dtype=wp.vec3, grad=False)
-        self.sensed = [{k: z(n, dtype=wp.vec3) for k in SENSED} for _ in range(T)] if self.noisy else None
+        kp = self.proprio_latency
+        self.sensed = [{k: z(n, dtype=wp.vec3) for k in SENSED} for _ in range(T)] if self.noisy or kp else None
+        self.proprio_rows = {k: z(kp + T, n, dtype=wp.vec3) for k in SENSED} if kp else None
+        """The true body state of window step s at row k + s (rows 0..k-1: the window before's last k)."""
         self.sensed_cue = [z(n, dtype=wp.vec4) for _ in range(T)] if self.times_cue else None
         k = self.action_latency
         self.carried_actions = [z(n, 4, grad=False) for _ in range(k)]
@@ -145,6 +151,9 @@ class DiffRealism:
         k = self.action_latency
         for j in range(k):
             wp.copy(self.carried_actions[j], self.raw_actions[horizon - k + j])
+        if self.proprio_rows is not None:
+            for rows in self.proprio_rows.values():
+                wp.copy(rows[: self.proprio_latency], rows[horizon: horizon + self.proprio_latency])
 
     # ------------------------------------------------------------------------------------------------
     def delay_action(self, t: int, actions):
@@ -176,7 +185,13 @@ class DiffRealism:
 
     def sense(self, t: int, body: dict, cue_rows) -> tuple[dict, object]:
         """The body state and cue the policy observes at step `t` (the true ones where sensing is off)."""
-        if self.noisy:
+        if self.proprio_rows is not None:
+            kp = self.proprio_latency
+            launch_copy_proprio_row(body, kp + t, self.proprio_rows)
+            launch_sense_delayed_proprio(self.proprio_rows, self.noise, t, kp, self.episode_step, self.renormalize,
+                                         self.sensed[t])
+            body = {**body, **self.sensed[t]}
+        elif self.noisy:
             launch_sense_proprio(body, self.noise, t, self.renormalize, self.sensed[t])
             body = {**body, **self.sensed[t]}
         cue = cue_rows[self.history + t]

@@ -63,9 +63,9 @@ def apg_supported(cfg: TrainConfig) -> None:
             raise RunError(message)
     missing = unsupported_realism(env)
     if missing:
-        raise RunError(f"--algorithm apg's differentiable model does not carry {', '.join(missing)}; set them to 0 "
-                       "(its rotors, drag, wind, cue and action latency, camera rate, sensor noise and vehicle "
-                       "randomisation are modelled)")
+        raise RunError(f"--algorithm apg's differentiable model does not carry {', '.join(missing)}; leave them at "
+                       "their defaults (its rotors, drag, wind, cue, proprioception and action latencies, camera rate, "
+                       "sensor noise and vehicle randomisation are modelled)")
 
 
 def initial_actor(cfg: TrainConfig):

@@ -69,8 +69,8 @@ TRAIN_CASES = [
     pytest.param(["--device", "cuda:0"], "no CUDA device",
                  marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")),
     (["--curriculum", "reverse"], "invalid choice"),
-    (["--algorithm", "apg", "--realism", "crazyflie", "--set", "env.timing.proprio_latency_steps=1", "--run-dir",
-      "{w}/apg"], "does not carry timing.proprio_latency_steps"),
+    (["--algorithm", "apg", "--realism", "crazyflie", "--set", "env.randomization.focal_scale=[0.9,1.1]",
+      "--run-dir", "{w}/apg"], "does not carry randomization.focal_scale"),
     (["--algorithm", "shac", "--obs", "memory", "--run-dir", "{w}/apg"], "(--obs full)"),
     (["--algorithm", "sac"], "invalid choice"),
 ]

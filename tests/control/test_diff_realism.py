@@ -81,13 +81,14 @@ def _policy_rollout(cfg: EnvConfig, n: int, horizon: int) -> tuple[PolicyRollout
     return rollout, params
 
 
-@pytest.mark.parametrize("action_latency", [0, 2])
-def test_the_crazyflie_policy_gradient_matches_finite_differences(action_latency):
+@pytest.mark.parametrize("latency", [0, 2])
+def test_the_crazyflie_policy_gradient_matches_finite_differences(latency):
     """16 steps of 8 environments under the whole crazyflie preset (rotors, lag, drag, wind, cue latency, camera
-    rate, sensor noise, randomised vehicles), and with an action latency of 2 steps: the tape's directional
-    derivative along 4 random unit directions of the actor's parameters equals the central difference (the window's
-    draws are fixed by its seed)."""
-    cfg = replace(with_realism(EnvConfig(num_envs=8), "crazyflie"), **{"timing.action_latency_steps": action_latency})
+    rate, sensor noise, randomised vehicles), and with action and proprioception latencies of 2 steps: the tape's
+    directional derivative along 4 random unit directions of the actor's parameters equals the central difference
+    (the window's draws are fixed by its seed)."""
+    cfg = replace(with_realism(EnvConfig(num_envs=8), "crazyflie"),
+                  **{"timing.action_latency_steps": latency, "timing.proprio_latency_steps": latency})
     rollout, p0 = _policy_rollout(cfg, 8, 16)
     rng = np.random.default_rng(1)
 
@@ -168,6 +169,33 @@ def test_the_acting_action_follows_the_environments_action_latency():
     assert checked == 5 * 8 * 6 and zeros >= 6 * 3  # every episode's first steps were checked
 
 
+def test_the_sensed_body_state_follows_the_environments_proprioception_latency():
+    """Proprioception latency 2, windows of 8 that continue their episodes: the observed body velocity, rates and
+    gravity at episode step k are the true ones of step max(0, k - 2) of the same episode (the environment's ring,
+    filled with the reset state), across window boundaries and after resets."""
+    cfg = replace(EnvConfig(num_envs=6), **{"timing.proprio_latency_steps": 2})
+    rollout, params = _policy_rollout(cfg, 6, 8)
+    rollout.start(5)
+    rollout.set_parameters(params)
+    true, lengths, checked = {}, rollout.episode_length.copy(), 0
+    for _ in range(5):
+        rollout.forward()
+        for t in range(8):
+            b = rollout.body[t]
+            state = np.concatenate([b[k].numpy() for k in ("lin_vel_b", "ang_vel_b", "gravity_b")], axis=1)
+            obs = rollout.obs[t].numpy()[:, 0:9]
+            for env in range(6):
+                k = int(lengths[env]) + t
+                true[(env, k)] = state[env]
+                np.testing.assert_allclose(obs[env], true[(env, max(0, k - 2))], atol=1e-6)
+                checked += 1
+        done = rollout.advance()
+        for env in np.flatnonzero(done):  # a new episode: forget the old one's states
+            true = {key: v for key, v in true.items() if key[0] != env}
+        lengths = rollout.episode_length.copy()
+    assert checked == 5 * 8 * 6
+
+
 def test_sensor_noise_has_the_configured_spread_and_the_bias_walks():
     """Velocity and gyro noise of the configured std about the true values (the bias off); with only a bias walk,
     the gyro's error after k steps of a fresh episode has a spread of sigma_b sqrt(k)."""
@@ -220,9 +248,9 @@ def test_what_the_differentiable_model_does_not_carry_is_refused():
     crazyflie = with_realism(ideal, "crazyflie")
     assert realism_on(crazyflie) and unsupported_realism(crazyflie) == []
     apg_supported(TrainConfig(env=crazyflie, algorithm="apg"))
-    apg_supported(TrainConfig(env=replace(crazyflie, **{"timing.action_latency_steps": 1}), algorithm="apg"))
-    for field, value in (("timing.proprio_latency_steps", 2),
-                         ("randomization.focal_scale", (0.9, 1.1))):
+    latent = replace(crazyflie, **{"timing.action_latency_steps": 1, "timing.proprio_latency_steps": 2})
+    apg_supported(TrainConfig(env=latent, algorithm="apg"))
+    for field, value in (("randomization.focal_scale", (0.9, 1.1)), ("randomization.camera_pitch_deg", (-2.0, 2.0))):
         bad = replace(crazyflie, **{field: value})
         with pytest.raises(RunError, match=field):
             apg_supported(TrainConfig(env=bad, algorithm="apg"))

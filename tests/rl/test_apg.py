@@ -147,8 +147,8 @@ def test_best_selection_keeps_the_policy_of_the_best_windows(tmp_path):
 
 
 def test_apg_refuses_what_its_model_does_not_hold(tmp_path):
-    cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.timing.proprio_latency_steps": 1})
-    with pytest.raises(RunError, match="proprio_latency_steps"):
+    cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.randomization.focal_scale": (0.9, 1.1)})
+    with pytest.raises(RunError, match="focal_scale"):
         train_apg(cfg, tmp_path / "run")
     with pytest.raises(RunError, match="final_lr_fraction"):
         train_apg(apply_overrides(TrainConfig(), {"algorithm": "apg", "apg.final_lr_fraction": 2.0}), tmp_path / "run")
