@@ -64,6 +64,15 @@ def draw_sensor_noise(
     gyro_bias_b[env] = bias
 
 
+@wp.func
+def noisy_gravity(g: wp.vec3, noise: wp.vec3, renormalize: int) -> wp.vec3:
+    """The sensed gravity direction: the true one plus noise, renormalised where it has noise."""
+    x = g + noise
+    if renormalize != 0:
+        x = wp.normalize(x)
+    return x
+
+
 @wp.kernel
 def sense_proprio(
     lin_vel_b: wp.array[wp.vec3],
@@ -84,10 +93,7 @@ def sense_proprio(
     env = wp.tid()
     sensed_lin_vel_b[env] = lin_vel_b[env] + velocity_noise[step, env]
     sensed_ang_vel_b[env] = ang_vel_b[env] + gyro_noise[step, env]
-    g = gravity_b[env] + gravity_noise[step, env]
-    if renormalize != 0:
-        g = wp.normalize(g)
-    sensed_gravity_b[env] = g
+    sensed_gravity_b[env] = noisy_gravity(gravity_b[env], gravity_noise[step, env], renormalize)
 
 
 @wp.kernel
@@ -157,10 +163,7 @@ def sense_delayed_proprio(
     r = latency + s
     sensed_lin_vel_b[env] = rows_lin_vel_b[r, env] + velocity_noise[step, env]
     sensed_ang_vel_b[env] = rows_ang_vel_b[r, env] + gyro_noise[step, env]
-    g = rows_gravity_b[r, env] + gravity_noise[step, env]
-    if renormalize != 0:
-        g = wp.normalize(g)
-    sensed_gravity_b[env] = g
+    sensed_gravity_b[env] = noisy_gravity(rows_gravity_b[r, env], gravity_noise[step, env], renormalize)
 
 
 @wp.kernel
