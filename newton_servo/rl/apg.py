@@ -29,7 +29,7 @@ from newton_servo.kernels.records import OBS_FULL_DIM
 from newton_servo.rl.critic import Critic, lambda_returns
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.export import export_actor
-from newton_servo.rl.selection import BEST
+from newton_servo.rl.selection import BEST, window_score
 from newton_servo.rl.train_config import TrainConfig, recorded_config
 from newton_servo.runio import RunError, atomic_torch_save, atomic_write_json, git_revision, write_curves
 
@@ -196,9 +196,8 @@ class BestWindows:
         self.window, self.score, self.iteration, self.params = int(window), -np.inf, 0, None
 
     def offer(self, history: list[dict], average, actor, meta: dict, run_dir: pathlib.Path, it: int) -> None:
-        rows = history[-self.window:]
-        score = float(np.mean([r["window_return"] for r in rows])) if len(rows) == self.window else -np.inf
-        if not score > self.score:
+        score = window_score(history, self.window, "window_return", curriculum=False)  # (trained on the final task)
+        if score is None or score <= self.score:
             return
         self.score, self.iteration, self.params = score, it, [m.numpy().copy() for m in average]
         load_parameters(actor, self.params)

@@ -24,13 +24,13 @@ SELECTIONS = ("last", "best")
 SCORE_KEY = "Episode_Reward/total"
 
 
-def window_score(history: list[dict], window: int) -> float | None:
-    """The mean `SCORE_KEY` of the last `window` rows of `history`, where all of them are on the hard end (progress
-    1) and carry it; None otherwise."""
+def window_score(history: list[dict], window: int, key: str = SCORE_KEY, curriculum: bool = True) -> float | None:
+    """The mean `key` of the last `window` rows of `history`, where all of them carry it and, with `curriculum`,
+    are on the hard end (progress 1); None otherwise."""
     rows = history[-window:]
-    if window < 1 or len(rows) < window or any(r.get("progress", 0.0) < 1.0 for r in rows):
+    if window < 1 or len(rows) < window or (curriculum and any(r.get("progress", 0.0) < 1.0 for r in rows)):
         return None
-    values = [r.get(SCORE_KEY, math.nan) for r in rows]
+    values = [r.get(key, math.nan) for r in rows]
     if not all(math.isfinite(v) for v in values):
         return None
     return sum(values) / window

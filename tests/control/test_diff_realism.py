@@ -114,30 +114,37 @@ def test_the_crazyflie_policy_gradient_matches_finite_differences(latency):
         assert analytic == pytest.approx(fd, rel=5e-2, abs=2e-3)
 
 
+def _episode_steps(cfg, n: int = 6, horizon: int = 8, windows: int = 5):
+    """Fly `windows` windows of `horizon` steps that continue their episodes (re-drawing those that end); after each
+    window's forward pass, yield (rollout, t, env, k, seen) for every step t and environment: k its episode step,
+    `seen` a dict in which the caller keeps what it saw under (env, k) (an environment's entries go when its episode
+    ends)."""
+    rollout, params = _policy_rollout(cfg, n, horizon)
+    rollout.start(5)
+    rollout.set_parameters(params)
+    seen, lengths = {}, rollout.episode_length.copy()
+    for _ in range(windows):
+        rollout.forward()
+        for t in range(horizon):
+            for env in range(n):
+                yield rollout, t, env, int(lengths[env]) + t, seen
+        done = rollout.advance()
+        for key in [key for key in seen if done[key[0]]]:  # a new episode: forget the old one's
+            del seen[key]
+        lengths = rollout.episode_length.copy()
+
+
 def test_the_sensed_cue_follows_the_environments_latency_and_camera_rate():
     """Cue latency 2, a frame every 3 steps, windows of 8 that continue their episodes: every observed cue is the
     true cue of step f(k) = max(0, 3 floor((k - 2) / 3)) of its episode (the environment's held-and-delayed rule),
     across window boundaries and after resets."""
     cfg = replace(EnvConfig(num_envs=6), **{"timing.cue_latency_steps": 2, "timing.camera_period_steps": 3})
-    rollout, params = _policy_rollout(cfg, 6, 8)
-    rollout.start(5)
-    rollout.set_parameters(params)
-    true, lengths, checked = {}, rollout.episode_length.copy(), 0
-    for _ in range(5):
-        rollout.forward()
-        for t in range(8):
-            cue = rollout.cue[t].numpy().copy()  # (numpy() of a CPU array is a view of it)
-            obs = rollout.obs[t].numpy()[:, 9:12]
-            for env in range(6):
-                k = int(lengths[env]) + t
-                true[(env, k)] = cue[env]
-                src = true[(env, max(0, 3 * ((k - 2) // 3)))]
-                np.testing.assert_allclose(obs[env], src[3] * src[:3], atol=1e-6)
-                checked += 1
-        done = rollout.advance()
-        for env in np.flatnonzero(done):  # a new episode: forget the old one's cues
-            true = {key: v for key, v in true.items() if key[0] != env}
-        lengths = rollout.episode_length.copy()
+    checked = 0
+    for rollout, t, env, k, true in _episode_steps(cfg):
+        true[(env, k)] = rollout.cue[t].numpy()[env].copy()  # (numpy() of a CPU array is a view of it)
+        src = true[(env, max(0, 3 * ((k - 2) // 3)))]
+        np.testing.assert_allclose(rollout.obs[t].numpy()[env, 9:12], src[3] * src[:3], atol=1e-6)
+        checked += 1
     assert checked == 5 * 8 * 6
 
 
@@ -146,26 +153,13 @@ def test_the_acting_action_follows_the_environments_action_latency():
     actor's raw action of step k - 3 of the same episode (from the window before across a boundary), and 0 for the
     first 3 steps of an episode (the environment's action ring), after resets too."""
     cfg = replace(EnvConfig(num_envs=6), **{"timing.action_latency_steps": 3})
-    rollout, params = _policy_rollout(cfg, 6, 8)
-    rollout.start(5)
-    rollout.set_parameters(params)
-    raw, lengths, checked, zeros = {}, rollout.episode_length.copy(), 0, 0
-    for _ in range(5):
-        rollout.forward()
-        for t in range(8):
-            out = rollout.mlp.outputs[t].numpy().copy()
-            acting = rollout.realism.delayed_actions[t].numpy()
-            for env in range(6):
-                k = int(lengths[env]) + t
-                raw[(env, k)] = out[env]
-                want = raw[(env, k - 3)] if k >= 3 else np.zeros(4, np.float32)
-                np.testing.assert_array_equal(acting[env], want)
-                checked += 1
-                zeros += k < 3
-        done = rollout.advance()
-        for env in np.flatnonzero(done):  # a new episode: forget the old one's actions
-            raw = {key: v for key, v in raw.items() if key[0] != env}
-        lengths = rollout.episode_length.copy()
+    checked, zeros = 0, 0
+    for rollout, t, env, k, raw in _episode_steps(cfg):
+        raw[(env, k)] = rollout.mlp.outputs[t].numpy()[env].copy()
+        want = raw[(env, k - 3)] if k >= 3 else np.zeros(4, np.float32)
+        np.testing.assert_array_equal(rollout.realism.delayed_actions[t].numpy()[env], want)
+        checked += 1
+        zeros += k < 3
     assert checked == 5 * 8 * 6 and zeros >= 6 * 3  # every episode's first steps were checked
 
 
@@ -174,25 +168,12 @@ def test_the_sensed_body_state_follows_the_environments_proprioception_latency()
     gravity at episode step k are the true ones of step max(0, k - 2) of the same episode (the environment's ring,
     filled with the reset state), across window boundaries and after resets."""
     cfg = replace(EnvConfig(num_envs=6), **{"timing.proprio_latency_steps": 2})
-    rollout, params = _policy_rollout(cfg, 6, 8)
-    rollout.start(5)
-    rollout.set_parameters(params)
-    true, lengths, checked = {}, rollout.episode_length.copy(), 0
-    for _ in range(5):
-        rollout.forward()
-        for t in range(8):
-            b = rollout.body[t]
-            state = np.concatenate([b[k].numpy() for k in ("lin_vel_b", "ang_vel_b", "gravity_b")], axis=1)
-            obs = rollout.obs[t].numpy()[:, 0:9]
-            for env in range(6):
-                k = int(lengths[env]) + t
-                true[(env, k)] = state[env]
-                np.testing.assert_allclose(obs[env], true[(env, max(0, k - 2))], atol=1e-6)
-                checked += 1
-        done = rollout.advance()
-        for env in np.flatnonzero(done):  # a new episode: forget the old one's states
-            true = {key: v for key, v in true.items() if key[0] != env}
-        lengths = rollout.episode_length.copy()
+    checked = 0
+    for rollout, t, env, k, true in _episode_steps(cfg):
+        b = rollout.body[t]
+        true[(env, k)] = np.concatenate([b[f].numpy()[env] for f in ("lin_vel_b", "ang_vel_b", "gravity_b")])
+        np.testing.assert_allclose(rollout.obs[t].numpy()[env, 0:9], true[(env, max(0, k - 2))], atol=1e-6)
+        checked += 1
     assert checked == 5 * 8 * 6
 
 
