@@ -15,9 +15,11 @@ import sys
 from collections.abc import Callable
 
 from newton_servo.config import CPU_NUM_ENVS, GPU_NUM_ENVS, ConfigError, apply_overrides, flatten_overrides
+from newton_servo.devices import resolve_device
 from newton_servo.rl.train_config import TrainConfig
 from newton_servo.runio import EXIT_PARTIAL, RunError
 from newton_servo.sim.scene import SceneError
+from newton_servo.study.cluster import RayConfig
 
 __all__ = ["EXIT_PARTIAL", "ArgumentParser", "run_main", "parse_overrides"]
 
@@ -134,6 +136,39 @@ def run_overrides(config_file: str | None) -> tuple[tuple[str, object], ...]:
 
 GPU_JOBS = 8
 """Training runs at once on one GPU (the study's and the sweep's default there)."""
+
+
+def add_ray_arguments(p: ArgumentParser) -> None:
+    """--ray and its task settings (`newton_servo.study.cluster`)."""
+    d = RayConfig()
+    g = p.add_argument_group("on a Ray cluster (pip install -e \".[cluster]\"; README: 'Running on a Ray cluster')")
+    g.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run every training run and evaluation as a task on the Ray cluster at ADDRESS: 'auto' (the "
+                        "one this machine joined with `ray start`), HOST:PORT, or 'local' (one of this machine's "
+                        "cores, started for the call); --jobs and --gpus then do not apply")
+    g.add_argument("--ray-gpus-per-task", type=positive_float, default=d.gpus_per_task, metavar="F",
+                   help=f"GPU fraction each task of a GPU study asks for (default {d.gpus_per_task:g})")
+    g.add_argument("--ray-cpus-per-task", type=positive_float, default=d.cpus_per_task, metavar="N",
+                   help=f"CPU cores each task asks for, and its torch threads (default {d.cpus_per_task:g})")
+    g.add_argument("--ray-retries", type=int, default=d.retries, metavar="K",
+                   help=f"times a task that dies (node lost, process killed) is started again, a training run from "
+                        f"its newest checkpoint (default {d.retries})")
+
+
+def ray_config(args) -> RayConfig | None:
+    """The RayConfig of `add_ray_arguments`' arguments; None without --ray."""
+    if args.ray is None:
+        return None
+    return RayConfig(address=args.ray, gpus_per_task=args.ray_gpus_per_task, cpus_per_task=args.ray_cpus_per_task,
+                     retries=args.ray_retries)
+
+
+def study_device(args) -> str:
+    """The study's device: --device resolved on this machine, except a CUDA device with --ray, which the cluster's
+    GPU nodes have (checked when the study connects), not necessarily the driver's."""
+    if args.ray is not None and args.device.startswith("cuda"):
+        return "cuda"
+    return resolve_device(args.device)
 
 
 def print_left(left, stop_after: float | None) -> int:

@@ -5,9 +5,18 @@ from __future__ import annotations
 
 import argparse
 
-from newton_servo.cli import GPU_JOBS, ArgumentParser, add_part_arguments, print_left, run_main, run_overrides
+from newton_servo.cli import (
+    GPU_JOBS,
+    ArgumentParser,
+    add_part_arguments,
+    add_ray_arguments,
+    print_left,
+    ray_config,
+    run_main,
+    run_overrides,
+    study_device,
+)
 from newton_servo.config import default_num_envs
-from newton_servo.devices import resolve_device
 from newton_servo.study.jobs import SweepConfig
 
 CPU_BUDGETS = (1_000_000, 2_000_000, 4_000_000, 8_000_000)
@@ -40,6 +49,7 @@ def main(argv: list[str]) -> int:
                         f"{' '.join(f'{b // 1_000_000}M' for b in CPU_BUDGETS)} on CPU, "
                         f"{' '.join(f'{b // 1_000_000}M' for b in GPU_BUDGETS)} on GPU)")
     add_part_arguments(p, d, "the table, figure and summary of the finished sweep", "--budgets and --num-envs")
+    add_ray_arguments(p)
     args = p.parse_args(argv)
     from newton_servo.study.sweep import report_only, run_sweep, saved_sweep  # noqa: PLC0415 (defers newton, rsl-rl)
 
@@ -48,13 +58,13 @@ def main(argv: list[str]) -> int:
         cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or saved.budgets), seeds=args.seeds or saved.seeds,
                           num_envs=args.num_envs or saved.num_envs, episodes=args.episodes or saved.episodes)
         return _print_result(report_only(cfg), cfg)
-    device = resolve_device(args.device)
+    device = study_device(args)
     gpu = device.startswith("cuda")
     cfg = SweepConfig(out=args.out, budgets=tuple(args.budgets or (GPU_BUDGETS if gpu else CPU_BUDGETS)),
                       seeds=args.seeds or d.seeds, num_envs=args.num_envs or default_num_envs(device), device=device,
                       episodes=args.episodes or d.episodes, jobs=args.jobs or (GPU_JOBS if gpu else 1),
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
-                      overrides=run_overrides(args.config))
+                      overrides=run_overrides(args.config), ray=ray_config(args))
     result = run_sweep(cfg)
     return print_left(result.left, args.stop_after) if result.left.any else _print_result(result, cfg)
 

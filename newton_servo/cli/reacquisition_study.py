@@ -11,8 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 
-from newton_servo.cli import EXIT_PARTIAL, ArgumentParser, positive_float, positive_int, run_main
-from newton_servo.devices import resolve_device
+from newton_servo.cli import (
+    EXIT_PARTIAL,
+    ArgumentParser,
+    add_ray_arguments,
+    positive_float,
+    positive_int,
+    ray_config,
+    run_main,
+    study_device,
+)
 from newton_servo.study.reacquisition import ReacquisitionConfig
 
 
@@ -33,6 +41,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--stop-after", type=positive_float, help="start no new work after this many seconds")
     p.add_argument("--report-only", action="store_true", help="re-render the outputs from the study's files")
+    add_ray_arguments(p)
     return p
 
 
@@ -48,8 +57,8 @@ def main(argv: list[str]) -> int:
     cfg = ReacquisitionConfig(out=args.out, seeds=args.seeds, budget_env_steps=args.budget,
                               cnn_budget_env_steps=args.cnn_budget, num_envs=args.num_envs,
                               cnn_num_envs=args.cnn_num_envs,
-                              device=resolve_device(args.device), episodes=args.episodes, jobs=args.jobs,
-                              stop_after_s=args.stop_after)
+                              device=study_device(args), episodes=args.episodes, jobs=args.jobs,
+                              stop_after_s=args.stop_after, ray=ray_config(args))
     left = run_study(dataclasses.replace(cfg), quiet=False)
     if left:
         print(f"[newton-servo] {left} jobs left; run the same command again to continue")

@@ -18,8 +18,10 @@ from newton_servo.cli import (
     GPU_JOBS,
     ArgumentParser,
     add_part_arguments,
+    add_ray_arguments,
     existing_file,
     positive_int,
+    ray_config,
     run_main,
     run_overrides,
 )
@@ -65,6 +67,7 @@ def build_parser() -> ArgumentParser:
     shown = types.SimpleNamespace(seeds=f"{CPU_SEEDS} on CPU, {GPU_SEEDS} on GPU", episodes=d.episodes, out=d.out)
     add_part_arguments(p, shown, "the tables, figures and REPORT.md of the finished study",
                        "--seeds, --budget, --num-envs, --episodes and --sweeps")
+    add_ray_arguments(p)  # the retuning runs in this process, on --device: a GPU study's driver needs one too
     return p
 
 
@@ -90,7 +93,8 @@ def main(argv: list[str]) -> int:
                         stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
                         overrides=run_overrides(args.config), sweeps=DEFAULT_SWEEPS if sweeps is None else sweeps,
                         gains=args.gains, tune_population=args.tune_population,
-                        tune_generations=args.tune_generations, tune_episodes=args.tune_episodes)
+                        tune_generations=args.tune_generations, tune_episodes=args.tune_episodes,
+                        ray=ray_config(args))
     result = run_realism(cfg)
     if result.any:
         left = result.left

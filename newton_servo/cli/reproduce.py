@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from newton_servo.cli import (
-    GPU_JOBS, ArgumentParser, add_part_arguments, positive_int, print_left, run_main, run_overrides,
+    GPU_JOBS, ArgumentParser, add_part_arguments, add_ray_arguments, positive_int, print_left, ray_config, run_main,
+    run_overrides, study_device,
 )
 from newton_servo.config import default_num_envs
-from newton_servo.devices import resolve_device
 from newton_servo.study.jobs import StudyConfig
 
 CPU_BUDGET = 4_000_000
@@ -23,6 +23,7 @@ def main(argv: list[str]) -> int:
                    help=f"env-steps per training run (default {CPU_BUDGET:,} on CPU, {GPU_BUDGET:,} on GPU)")
     p.add_argument("--gpus", type=positive_int, default=1, help="spread the training runs over this many GPUs")
     add_part_arguments(p, d, "the tables, figure and REPORT.md of the finished study", "--budget and --num-envs")
+    add_ray_arguments(p)
     args = p.parse_args(argv)
     from newton_servo.study.run import report_only, run_study, saved_study  # noqa: PLC0415 (defers newton, rsl-rl)
 
@@ -32,14 +33,14 @@ def main(argv: list[str]) -> int:
                           saved.budget_env_steps, num_envs=args.num_envs or saved.num_envs,
                           episodes=args.episodes or saved.episodes)
         return _print_result(report_only(cfg), cfg)
-    device = resolve_device(args.device)
+    device = study_device(args)
     gpu = device.startswith("cuda")
     cfg = StudyConfig(out=args.out, seeds=args.seeds or d.seeds, device=device,
                       budget_env_steps=args.budget or (GPU_BUDGET if gpu else CPU_BUDGET),
                       num_envs=args.num_envs or default_num_envs(device), episodes=args.episodes or d.episodes,
                       jobs=args.jobs or (GPU_JOBS * args.gpus if gpu else 1), gpus=args.gpus,
                       stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
-                      overrides=run_overrides(args.config))
+                      overrides=run_overrides(args.config), ray=ray_config(args))
     result = run_study(cfg)
     return print_left(result.left, args.stop_after) if result.left.any else _print_result(result, cfg)
 

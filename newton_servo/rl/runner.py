@@ -43,6 +43,7 @@ class ServoRunner(OnPolicyRunner):
         self.history: list[dict] = []
         self.stop_requested = False
         self.iteration_hooks: list = []  # hook(runner, iteration) after every iteration
+        self.save_hooks: list = []  # hook(runner, path) after every checkpoint saved (rank 0)
         self.entropy_schedule = None  # iteration -> the entropy bonus's weight of its update (None: constant)
         self.train_wall_s = 0.0
         self.graph_rollout = False  # the collection replayed as one CUDA graph (`newton_servo.rl.rollout`)
@@ -78,6 +79,8 @@ class ServoRunner(OnPolicyRunner):
         saved["infos"] = {"newton_servo": ours, **(infos or {})}
         atomic_torch_save(saved, path)
         write_curves(os.path.dirname(path), self.history)
+        for hook in self.save_hooks:
+            hook(self, path)
 
     def progress(self, iteration: int) -> float:
         return progress(self.curriculum, iteration, self.total_iterations)

@@ -59,21 +59,22 @@ def budget_record(cfg: TrainConfig, world_size: int) -> dict:
 
 
 def train(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 1, quiet: bool = False,
-          on_runner=None, hooks=()) -> ServoRunner:
+          on_runner=None, hooks=(), save_hooks=()) -> ServoRunner:
     """Train into `run_dir` (a new one, or an existing one with `resume`) and export the final policy (only once
     trained to the end: a run stopped early by `stop_requested` has its last checkpoint, for `resume`).
 
     `on_runner(runner)` is called once the runner exists (to hook signals); each of `hooks` is called as
-    `hook(runner, iteration)` after every iteration (a recorder, say). Returns the runner: its `history` holds one
+    `hook(runner, iteration)` after every iteration (a recorder, say), each of `save_hooks` as `hook(runner, path)`
+    after every checkpoint saved (a study on a cluster sends it on). Returns the runner: its `history` holds one
     row per iteration and `train_wall_s` the training time.
     """
     _, rank, _ = dist_info()
     with run_lock(run_dir) if rank == 0 else contextlib.nullcontext():  # one process trains a run at a time
-        return _train(cfg, pathlib.Path(run_dir), resume, print_every, quiet, on_runner, hooks)
+        return _train(cfg, pathlib.Path(run_dir), resume, print_every, quiet, on_runner, hooks, save_hooks)
 
 
 def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: int, quiet: bool, on_runner,
-           hooks) -> ServoRunner:
+           hooks, save_hooks=()) -> ServoRunner:
     world, rank, _ = dist_info()
     if resume:  # the saved config wins: a resumed run continues the same experiment, on `cfg`'s device
         saved = load_run_config(run_dir)
@@ -90,6 +91,7 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
     if on_runner is not None:
         on_runner(runner)
     runner.iteration_hooks.extend(hooks)
+    runner.save_hooks.extend(save_hooks)
     if resume:
         _restore(runner, run_dir, cfg.env.device)
     elif rank == 0:
@@ -213,7 +215,8 @@ class TrainResult:
     runner: ServoRunner = dataclasses.field(repr=False, compare=False)
 
 
-def train_job(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 10, hooks=()) -> TrainResult:
+def train_job(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int = 10, hooks=(),
+              save_hooks=()) -> TrainResult:
     """`train` as a job: a line saying what it trains, SIGTERM finishing the iteration, saving and stopping (a second
     one kills), under torchrun each rank's parameter fingerprint, and a line saying how it ended."""
     run_dir = pathlib.Path(run_dir)
@@ -224,7 +227,7 @@ def train_job(cfg: TrainConfig, run_dir, resume: bool = False, print_every: int 
           f"env-steps{' in all' if world > 1 else ''}) -> {run_dir}", flush=True)
     with _stop_on_sigterm() as on_runner:
         runner = train(cfg, run_dir, resume=resume, print_every=print_every, quiet=True, on_runner=on_runner,
-                       hooks=hooks)
+                       hooks=hooks, save_hooks=save_hooks)
     if runner.is_distributed:
         flat = torch.cat([p.detach().flatten().cpu() for p in runner.alg.get_policy().parameters()])
         print(f"[newton-servo] rank {runner.gpu_global_rank}/{runner.gpu_world_size}: env seed "

@@ -25,7 +25,7 @@ from newton_servo.config import REPO_ROOT, apply_overrides, to_dict
 from newton_servo.devices import resolve_device
 from newton_servo.rl.train import train_job
 from newton_servo.rl.train_config import TrainConfig, load_run_config, make_train_config, resume_config, run_done
-from newton_servo.runio import EXIT_PARTIAL, RunError
+from newton_servo.runio import EXIT_PARTIAL, RunError, atomic_write_json, read_json
 from newton_servo.study.evaluations import check_finished_evals, eval_done, run_evaluations
 from newton_servo.study.jobs import BESIDE_TRAINING, Deadline, EvalJob, RunId, StudyConfig, log, run_dir
 from newton_servo.study.record import Timing
@@ -103,13 +103,17 @@ def drive(parts: list[Part], stop_after_s: float | None = None, quiet: bool = Fa
     deadline = Deadline.after(stop_after_s)
     procs: set = set()
     check_finished_work(parts)  # before any training: a mismatch is an error now, not after hours
+    if first.ray is not None:  # here, in the main thread, before the runs' threads
+        from newton_servo.study.cluster import connect  # noqa: PLC0415 (imports Ray)
+
+        connect(first.ray, first.device)
     train_left = 0
-    with stop_on_signals(deadline, procs, study_signals(first.jobs)):
+    with stop_on_signals(deadline, procs, study_signals(first.jobs if first.ray is None else 2)):
         for i, part in enumerate(parts):
             todo = [r for r in part.runs if not run_done(run_dir(part.cfg, r))]
+            at_once = "as Ray tasks" if part.cfg.ray else f"{min(part.cfg.jobs, len(todo))} at once"
             log(f"{part.label}{len(part.runs) - len(todo)} of {len(part.runs)} training runs already done; "
-                f"{len(todo)} to go ({min(part.cfg.jobs, len(todo))} at once, {part.cfg.budget_env_steps:,} "
-                f"env-steps each, on {part.cfg.device})")
+                f"{len(todo)} to go ({at_once}, {part.cfg.budget_env_steps:,} env-steps each, on {part.cfg.device})")
             if todo:
                 train_left += train_all(part.cfg, todo, quiet, deadline, procs, timing,
                                         beside=beside if i == 0 else None)
@@ -155,6 +159,8 @@ def train_one(cfg: StudyConfig, run: RunId, quiet: bool, device: str | None = No
         return 0.0
     if deadline.passed():
         return None
+    if cfg.ray is not None:
+        return train_on_cluster(cfg, run, quiet, deadline, procs)
     train_cfg, resume = run_config(cfg, run, device or cfg.device)
     t0 = time.time()
     log_path = path.parent / f"{path.name}.log"
@@ -177,6 +183,55 @@ def train_one(cfg: StudyConfig, run: RunId, quiet: bool, device: str | None = No
     if not quiet:
         log(f"trained {path.name} in {wall:.0f} s")
     return wall
+
+
+def train_on_cluster(cfg: StudyConfig, run: RunId, quiet: bool, deadline: Deadline, procs: set | None) -> float | None:
+    """`train_one` as a Ray task (`newton_servo.study.cluster`): a task that dies is started again from the newest
+    checkpoint this process holds, at most `cfg.ray.retries` times; each attempt (node, process, first iteration,
+    how it ended) is recorded in `runs/<run>.ray.json`."""
+    from newton_servo.study import cluster  # noqa: PLC0415 (imports Ray)
+
+    ray = cluster.connect(cfg.ray)
+    path = run_dir(cfg, run)
+    record = path.parent / f"{path.name}.ray.json"
+    attempts = read_json(record, "attempts") or []
+    t0 = time.time()
+    for attempt in range(cfg.ray.retries + 1):
+        if deadline.passed():
+            return None
+        train_cfg, resume = run_config(cfg, run, cfg.device)
+        entry = {"started": time.strftime("%Y-%m-%d %H:%M:%S")}
+        attempts.append(entry)
+        path.parent.mkdir(parents=True, exist_ok=True)
+
+        def started(msg: dict, entry=entry) -> None:
+            entry.update(node=msg["node"], pid=msg["pid"], from_iteration=msg["iteration"])
+            atomic_write_json(record, {"attempts": attempts})
+
+        try:
+            with open(path.parent / f"{path.name}.log", "a") as f:
+                cluster.remote_train(cfg.ray, train_cfg, path, resume, f, procs, on_start=started)
+            entry["outcome"] = "trained"
+        except BaseException as exc:
+            entry["outcome"] = type(exc).__name__
+            if deadline.stop.is_set() and isinstance(exc, ray.exceptions.TaskCancelledError):
+                return None  # stopped by a signal: the next call goes on from the checkpoint held here
+            if not cluster.retryable(ray, exc) or attempt == cfg.ray.retries:
+                raise RuntimeError(f"training {path.name} on the Ray cluster failed (attempt {attempt + 1} of "
+                                   f"{cfg.ray.retries + 1}): {str(exc).splitlines()[0]}") from exc
+            if not quiet:
+                log(f"{path.name}: its task died ({type(exc).__name__}); starting it again from its newest "
+                    f"checkpoint (retry {attempt + 1} of {cfg.ray.retries})")
+            continue
+        finally:
+            atomic_write_json(record, {"attempts": attempts})
+        if not run_done(path):
+            raise RuntimeError(f"training {path.name} on the Ray cluster ended before its total; see its log")
+        wall = time.time() - t0
+        if not quiet:
+            log(f"trained {path.name} in {wall:.0f} s on {entry.get('node', '?')}")
+        return wall
+    return None
 
 
 def worker_threads(device: str, jobs: int) -> int | None:
@@ -217,7 +272,7 @@ def train_all(cfg: StudyConfig, runs: list[RunId], quiet: bool, deadline: Deadli
     it finishes. Returns the number of runs left (not started or not finished)."""
     t0 = time.time()
     part = timing.train_part(cfg)
-    if cfg.jobs == 1:
+    if cfg.jobs == 1 and cfg.ray is None:
         walls = []
         for run in runs:
             walls.append(train_one(cfg, run, quiet, deadline=deadline))
@@ -225,7 +280,8 @@ def train_all(cfg: StudyConfig, runs: list[RunId], quiet: bool, deadline: Deadli
                 timing.add_run(part, walls[-1], t0)
         return sum(w is None for w in walls)
     slots: queue.Queue = queue.Queue()
-    for i in range(cfg.jobs):
+    at_once = len(runs) if cfg.ray is not None else cfg.jobs  # on a cluster, Ray places the runs
+    for i in range(at_once):
         slots.put(job_device(cfg, i))
 
     def train_in_slot(run: RunId) -> float | None:
@@ -238,7 +294,7 @@ def train_all(cfg: StudyConfig, runs: list[RunId], quiet: bool, deadline: Deadli
             timing.add_run(part, wall, t0)
         return wall
 
-    with ThreadPoolExecutor(max_workers=1) as side_pool, ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
+    with ThreadPoolExecutor(max_workers=1) as side_pool, ThreadPoolExecutor(max_workers=at_once) as pool:
         side = side_pool.submit(run_evaluations, cfg, beside, quiet, deadline) if beside else None
         walls = list(pool.map(train_in_slot, runs))
         if side is not None:
@@ -249,8 +305,8 @@ def train_all(cfg: StudyConfig, runs: list[RunId], quiet: bool, deadline: Deadli
 
 
 def study_signals(jobs: int) -> tuple:
-    """The signals that stop a study: SIGTERM, and Ctrl-C too where the runs are subprocesses (one run in this
-    process stops at once on Ctrl-C)."""
+    """The signals that stop a study: SIGTERM, and Ctrl-C too where the runs are subprocesses or Ray tasks (one run
+    in this process stops at once on Ctrl-C)."""
     return (signal.SIGTERM,) if jobs == 1 else (signal.SIGTERM, signal.SIGINT)
 
 

@@ -95,16 +95,50 @@ def run_evaluations(cfg: StudyConfig, jobs: list[EvalJob], quiet: bool = False,
             "evaluating them again")
     envs: dict = {}
     deadline = deadline or Deadline()
+    if cfg.ray is not None:
+        return _run_on_cluster(cfg, todo, stale, quiet, deadline, t0)
     for i, job in enumerate(todo):
         if deadline.passed():
             return EvalPart(time.time() - t0, i, len(todo) - i, sum(j in stale for j in todo[:i]))
         res = evaluate_job(cfg, job, envs)
         atomic_write_json(eval_path(cfg, job), res)
         if not quiet:
-            m = res["metrics"]
-            log(f"eval {i + 1}/{len(todo)} {job.agent} [{job.condition}]: reward {m['reward']['mean']:.2f}, "
-                f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
+            log_eval(i + 1, len(todo), f"{job.agent} [{job.condition}]", res)
     return EvalPart(time.time() - t0, len(todo), 0, len(stale))
+
+
+def log_eval(i: int, n: int, what: str, res: dict) -> None:
+    m = res["metrics"]
+    log(f"eval {i}/{n} {what}: reward {m['reward']['mean']:.2f}, success {m['success']['mean']:.3f}, survival "
+        f"{m['survival']['mean']:.3f}")
+
+
+def _run_on_cluster(cfg: StudyConfig, todo: list[EvalJob], stale: list[EvalJob], quiet: bool, deadline: Deadline,
+                    t0: float) -> EvalPart:
+    """`run_evaluations` as Ray tasks, each sent the files of the policy it evaluates."""
+    from newton_servo.study import cluster  # noqa: PLC0415 (imports Ray)
+
+    root = pathlib.Path(cfg.out)
+    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_sent, (cfg, job), root, () if job.method.classical
+                                 else tuple(cluster.policy_files(run_dir(cfg, job.method.run(job.seed)))))
+              for job in todo]
+    done: list = []
+
+    def write(item, res: dict) -> None:
+        atomic_write_json(item.out, res)
+        done.append(item.args[1])
+        if not quiet:
+            log_eval(len(done), len(todo), f"{item.args[1].agent} [{item.args[1].condition}]", res)
+
+    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
+    return EvalPart(time.time() - t0, len(done), left, sum(j in stale for j in done))
+
+
+def evaluate_sent(folder: str, cfg: StudyConfig, job: EvalJob) -> dict:
+    """`evaluate_job` on a Ray node, where the files it reads were sent under `folder`."""
+    from newton_servo.study.cluster import task_device  # noqa: PLC0415
+
+    return evaluate_job(dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device)), job, {})
 
 
 def eval_config(cfg: StudyConfig, job: EvalJob) -> EvalConfig:

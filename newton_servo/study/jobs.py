@@ -26,6 +26,7 @@ from newton_servo.config import CPU_NUM_ENVS, REPO_ROOT, ConditionsConfig, Curri
 from newton_servo.control.controllers import CONTROLLERS
 from newton_servo.rl.train_config import PPOConfig
 from newton_servo.runio import RunError
+from newton_servo.study.cluster import RayConfig
 
 CURRICULA = choices(CurriculumKind)
 OBS_TITLES = {"full": "Full", "no_depth": "No Depth", "no_proprio": "No Proprioception", "state_only": "State Only"}
@@ -78,6 +79,9 @@ class StudyConfig:
     the study is its seeds'."""
     realism: str = "ideal"
     """The flight-realism preset every training run of the study is made with (`newton_servo.config.presets`)."""
+    ray: RayConfig | None = None
+    """The Ray cluster the training runs and evaluations run on as tasks (`newton_servo.study.cluster`); None: this
+    machine, as `jobs` and `gpus` say."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +102,8 @@ class SweepConfig:
     """Start no training run or evaluation after this many seconds [s]; None: run to the end."""
     overrides: tuple[tuple[str, object], ...] = ()
     """(dotted TrainConfig field, value) pairs every run is made with (a recipe)."""
+    ray: RayConfig | None = None
+    """The Ray cluster the runs and evaluations run on (`StudyConfig.ray`)."""
 
     def __post_init__(self):
         if not self.budgets or len(set(self.budgets)) != len(self.budgets):
@@ -181,7 +187,7 @@ def budget_study(cfg: SweepConfig, budget: int) -> StudyConfig:
     """The study-layout folder of one budget: its runs and evaluations."""
     return StudyConfig(out=str(pathlib.Path(cfg.out) / f"{BUDGET_DIR}{budget}"), seeds=cfg.seeds,
                        budget_env_steps=budget, num_envs=cfg.num_envs, device=cfg.device, episodes=cfg.episodes,
-                       jobs=cfg.jobs, overrides=cfg.overrides)
+                       jobs=cfg.jobs, overrides=cfg.overrides, ray=cfg.ray)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,8 +28,9 @@ from newton_servo.rl.selection import run_policy
 from newton_servo.runio import RunError, atomic_write_json
 from newton_servo.sim.distractors import DistractorSpec, make_clutter
 from newton_servo.sim.scene import SceneSpec, author_scene
+from newton_servo.study.cluster import RayConfig
 from newton_servo.study.driver import Part, drive
-from newton_servo.study.jobs import RunId, StudyConfig, log, run_dir
+from newton_servo.study.jobs import Deadline, RunId, StudyConfig, log, run_dir
 
 LOSS_EVENTS = (("env.conditions.motion", "jump"), ("env.conditions.jump_prob", 0.5),
                ("env.conditions.occlusion_s", 1.0), ("env.conditions.occlusion_prob", 0.5))
@@ -109,13 +110,15 @@ class ReacquisitionConfig:
     episodes: int = 100
     jobs: int = 2
     stop_after_s: float | None = None
+    ray: RayConfig | None = None
+    """The Ray cluster the training runs and evaluations run on (`StudyConfig.ray`); not recorded in study.json."""
 
 
 def train_cfg(cfg: ReacquisitionConfig, agent: Agent) -> StudyConfig:
     return StudyConfig(out=str(pathlib.Path(cfg.out) / f"train_{agent.name}"), seeds=cfg.seeds,
                        budget_env_steps=cfg.cnn_budget_env_steps if agent.small_budget else cfg.budget_env_steps,
                        num_envs=cfg.cnn_num_envs if agent.small_budget else cfg.num_envs, device=cfg.device, episodes=cfg.episodes, jobs=cfg.jobs,
-                       overrides=agent.overrides, stop_after_s=cfg.stop_after_s)
+                       overrides=agent.overrides, stop_after_s=cfg.stop_after_s, ray=cfg.ray)
 
 
 def agent_run(cfg: ReacquisitionConfig, agent: Agent, seed: int) -> pathlib.Path:
@@ -167,24 +170,55 @@ def evaluate_one(cfg: ReacquisitionConfig, agent: Agent, seed: int, cond: Condit
 def run_evaluations(cfg: ReacquisitionConfig, deadline_s: float | None, quiet: bool) -> int:
     """Every missing evaluation (until `deadline_s` of wall-clock); how many are left."""
     write_scenes(cfg)
+    todo = [(agent, seed, cond) for agent in AGENTS for seed in range(cfg.seeds) for cond in CONDITIONS
+            if not eval_path(cfg, agent.name, seed, cond.name).is_file()]
+    if cfg.ray is not None:
+        return _run_on_cluster(cfg, todo, Deadline.after(deadline_s), quiet)
     t0, left = time.time(), 0
-    for agent in AGENTS:
-        for seed in range(cfg.seeds):
-            for cond in CONDITIONS:
-                path = eval_path(cfg, agent.name, seed, cond.name)
-                if path.is_file():
-                    continue
-                if deadline_s is not None and time.time() - t0 > deadline_s:
-                    left += 1
-                    continue
-                t = time.time()
-                result = evaluate_one(cfg, agent, seed, cond)
-                atomic_write_json(path, result)
-                if not quiet:
-                    m = result["metrics"]
-                    log(f"{agent.name}-s{seed} {cond.name}: success {m['success']['mean']:.3f}, re-acquired "
-                        f"{m['reacquire_rate']['mean']:.3f}, lock {m['lock']['mean']:.3f} [{time.time() - t:.0f} s]")
+    for agent, seed, cond in todo:
+        if deadline_s is not None and time.time() - t0 > deadline_s:
+            left += 1
+            continue
+        t = time.time()
+        result = evaluate_one(cfg, agent, seed, cond)
+        atomic_write_json(eval_path(cfg, agent.name, seed, cond.name), result)
+        if not quiet:
+            _log_eval(f"{agent.name}-s{seed} {cond.name}", result, time.time() - t)
     return left
+
+
+def _log_eval(what: str, result: dict, wall_s: float) -> None:
+    m = result["metrics"]
+    log(f"{what}: success {m['success']['mean']:.3f}, re-acquired {m['reacquire_rate']['mean']:.3f}, lock "
+        f"{m['lock']['mean']:.3f} [{wall_s:.0f} s]")
+
+
+def _run_on_cluster(cfg: ReacquisitionConfig, todo: list, deadline: Deadline, quiet: bool) -> int:
+    """`run_evaluations` as Ray tasks, each sent its policy's files and its scene; how many are left."""
+    from newton_servo.study import cluster  # noqa: PLC0415 (imports Ray)
+
+    def files(agent: Agent, seed: int, cond: Condition) -> tuple:
+        policy = [] if agent.controller else cluster.policy_files(agent_run(cfg, agent, seed))
+        return tuple(policy + ([scene_path(cfg, cond.scene)] if cond.scene else []))
+
+    remote = [cluster.RemoteEval(eval_path(cfg, a.name, s, c.name), evaluate_sent, (cfg, a, s, c),
+                                 pathlib.Path(cfg.out), files(a, s, c)) for a, s, c in todo]
+
+    def write(item, result: dict) -> None:
+        atomic_write_json(item.out, result)
+        if not quiet:
+            agent, seed, cond = item.args[1:]
+            _log_eval(f"{agent.name}-s{seed} {cond.name}", result, result.get("wall_s", float("nan")))
+
+    return cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
+
+
+def evaluate_sent(folder: str, cfg: ReacquisitionConfig, agent: Agent, seed: int, cond: Condition) -> dict:
+    """`evaluate_one` on a Ray node, where the files it reads were sent under `folder`."""
+    from newton_servo.study.cluster import task_device  # noqa: PLC0415
+
+    return evaluate_one(dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device)), agent, seed,
+                        cond)
 
 
 def run_study(cfg: ReacquisitionConfig, quiet: bool = False) -> int:
@@ -193,6 +227,7 @@ def run_study(cfg: ReacquisitionConfig, quiet: bool = False) -> int:
 
     pathlib.Path(cfg.out).mkdir(parents=True, exist_ok=True)
     record = dataclasses.asdict(dataclasses.replace(cfg, out=pathlib.Path(cfg.out).name, stop_after_s=None))
+    record.pop("ray")  # where it ran is not what it is
     atomic_write_json(pathlib.Path(cfg.out) / "study.json", {**record, "machine": machine_name(cfg.device)})
     parts = [Part(train_cfg(cfg, a), [RunId("visual", a.obs, s) for s in range(cfg.seeds)], [], label=f"{a.name}: ")
              for a in AGENTS if a.controller is None]

@@ -23,6 +23,7 @@ from newton_servo.config.presets import PRESETS
 from newton_servo.control.agents import DEFAULT_GAINS
 from newton_servo.control.controllers import CONTROLLERS
 from newton_servo.runio import RunError
+from newton_servo.study.cluster import RayConfig
 from newton_servo.study.jobs import VISUAL, EvalJob, Method, RunId, StudyConfig, eval_runs_and_seed
 
 GPU_SEEDS, GPU_BUDGET_ENV_STEPS = 5, 40_000_000
@@ -189,6 +190,8 @@ class RealismConfig:
     tune_episodes: int = 48
     """CEM retuning under the preset: candidates per generation, generations, episodes per candidate (by default the
     search the frozen Classical 3D gains were found with: about a minute per controller on 2 CPU cores)."""
+    ray: RayConfig | None = None
+    """The Ray cluster the training runs and evaluations run on (`StudyConfig.ray`; the retuning runs here)."""
 
     def __post_init__(self):
         if self.seeds < 1:
@@ -206,7 +209,8 @@ def train_study(cfg: RealismConfig, preset: str) -> StudyConfig:
     """The study-layout folder of the PPO runs trained with `preset`."""
     return StudyConfig(out=str(pathlib.Path(cfg.out) / f"train_{preset}"), seeds=cfg.seeds,
                        budget_env_steps=cfg.budget_env_steps, num_envs=cfg.num_envs, device=cfg.device,
-                       episodes=cfg.episodes, jobs=cfg.jobs, gpus=cfg.gpus, overrides=cfg.overrides, realism=preset)
+                       episodes=cfg.episodes, jobs=cfg.jobs, gpus=cfg.gpus, overrides=cfg.overrides, realism=preset,
+                       ray=cfg.ray)
 
 
 def training_runs(cfg: RealismConfig) -> dict[str, list[RunId]]:

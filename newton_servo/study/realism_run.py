@@ -30,7 +30,7 @@ from newton_servo.sim.env import ServoEnv
 from newton_servo.sim.scene import ensure_default_scene
 from newton_servo.sim.scene_edit import scene_parameters
 from newton_servo.study.driver import Left, Part, drive, stop_on_signals
-from newton_servo.study.evaluations import check_eval_settings
+from newton_servo.study.evaluations import check_eval_settings, log_eval
 from newton_servo.study.jobs import VISUAL, Deadline, StudyConfig, log, run_dir, saved_seeds
 from newton_servo.study.realism import (
     AGENTS,
@@ -176,13 +176,15 @@ def check_evals(cfg: RealismConfig) -> None:
             check_eval_settings(study, eval_path(cfg, job), *runs_and_seed(cfg, job))
 
 
-def evaluate(cfg: RealismConfig, job: RealismEval, env: ServoEnv, policies: dict) -> dict:
-    """One evaluation's result (as written to its file) in `env`, its condition's environment."""
+def evaluate(cfg: RealismConfig, job: RealismEval, env: ServoEnv, policies: dict,
+             gains: ServoGains | None = None) -> dict:
+    """One evaluation's result (as written to its file) in `env`, its condition's environment (a controller's with
+    `gains`, default its `agent_gains`)."""
     cond = condition(job.condition)
     runs, seed = runs_and_seed(cfg, job)
     ecfg = EvalConfig(episodes=cfg.episodes, runs=runs, seed=seed)
     if job.agent.classical:
-        gains, kind = agent_gains(cfg, job), job.agent.controller
+        gains, kind = gains or agent_gains(cfg, job), job.agent.controller
         make = lambda e: make_classical(kind, e, gains)  # noqa: E731
     else:
         key = (job.agent.variant, job.seed)
@@ -199,22 +201,56 @@ def run_evaluations(cfg: RealismConfig, deadline: Deadline, quiet: bool = False)
     """Every evaluation not done, condition by condition (one environment each), none started once `deadline` has
     passed: (done, left)."""
     todo = [job for job in eval_jobs(cfg) if not eval_done(cfg, job)]
+    if cfg.ray is not None:
+        return _run_on_cluster(cfg, todo, deadline, quiet)
     env, env_of, policies = None, None, {}
     for i, job in enumerate(todo):
         if deadline.passed():
             return i, len(todo) - i
         if env_of != job.condition:
-            batch = min(cfg.episodes, EvalConfig().max_envs)
-            env = ServoEnv(dataclasses.replace(condition_env(cfg, condition(job.condition)), num_envs=batch,
-                                               task=TaskParams()))
-            env_of = job.condition
+            env, env_of = condition_batch_env(cfg, job.condition), job.condition
         res = evaluate(cfg, job, env, policies)
         atomic_write_json(eval_path(cfg, job), res)
         if not quiet:
-            m = res["metrics"]
-            log(f"eval {i + 1}/{len(todo)} {job.name} [{job.condition}]: reward {m['reward']['mean']:.2f}, "
-                f"success {m['success']['mean']:.3f}, survival {m['survival']['mean']:.3f}")
+            log_eval(i + 1, len(todo), f"{job.name} [{job.condition}]", res)
     return len(todo), 0
+
+
+def condition_batch_env(cfg: RealismConfig, name: str) -> ServoEnv:
+    """The environment a condition's evaluations share (one batch of the protocol's size)."""
+    batch = min(cfg.episodes, EvalConfig().max_envs)
+    return ServoEnv(dataclasses.replace(condition_env(cfg, condition(name)), num_envs=batch, task=TaskParams()))
+
+
+def _run_on_cluster(cfg: RealismConfig, todo: list[RealismEval], deadline: Deadline, quiet: bool) -> tuple[int, int]:
+    """`run_evaluations` as Ray tasks: a policy's sent its files, a controller its gains."""
+    from newton_servo.study import cluster  # noqa: PLC0415 (imports Ray)
+
+    def files(job: RealismEval) -> tuple:
+        if job.agent.classical:
+            return ()
+        return tuple(cluster.policy_files(run_dir(train_study(cfg, job.agent.variant), VISUAL.run(job.seed))))
+
+    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_sent, (cfg, job, agent_gains(cfg, job) if
+                                 job.agent.classical else None), pathlib.Path(cfg.out), files(job)) for job in todo]
+    done: list = []
+
+    def write(item, res: dict) -> None:
+        atomic_write_json(item.out, res)
+        done.append(item)
+        if not quiet:
+            log_eval(len(done), len(todo), f"{item.args[1].name} [{item.args[1].condition}]", res)
+
+    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
+    return len(done), left
+
+
+def evaluate_sent(folder: str, cfg: RealismConfig, job: RealismEval, gains: ServoGains | None) -> dict:
+    """`evaluate` on a Ray node, where the files it reads were sent under `folder`."""
+    from newton_servo.study.cluster import task_device  # noqa: PLC0415
+
+    cfg = dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device))
+    return evaluate(cfg, job, condition_batch_env(cfg, job.condition), {}, gains)
 
 
 # ---- the study

@@ -68,6 +68,11 @@ def read_timing(out) -> dict:
 
 def stamp(cfg: StudyConfig, started: float) -> dict:
     """Where, when (it started, UTC) and with what code a part of the study ran (for its timing record)."""
+    if cfg.ray is not None:  # the work ran on the cluster's nodes, not on this machine
+        from newton_servo.study.cluster import describe  # noqa: PLC0415 (imports Ray)
+
+        return {"device": cfg.device, "card": cfg.device, "machine": describe(cfg.ray), "ray": True,
+                "started": clock(started), "commit": short_revision()}
     card = machine_name(cfg.device) if cfg.device.startswith("cuda") else cfg.device
     return {"device": cfg.device, "card": card, "machine": machine_name("cpu"),
             "started": clock(started), "commit": short_revision()}
@@ -145,7 +150,7 @@ def parts_table(timing: dict) -> str:
         each = f"; {lo if lo == hi else f'{lo}-{hi}'} s per run" if per else ""
         each += f", {p['budget']:,} env-steps each" if p.get("budget") else ""
         at_once = min(p.get("jobs", 1), p["runs"])  # the last part of a study may have fewer runs than slots
-        jobs = f", {at_once} at once" if at_once > 1 else ""
+        jobs = ", as Ray tasks" if p.get("ray") else f", {at_once} at once" if at_once > 1 else ""
         rows.append(f"| training {i} | {p['runs']} run{'' if p['runs'] == 1 else 's'}{jobs}{each} | {p['wall_s'] / 60:.1f} | {_where(p)} | {_when(p)} |")
     for i, p in enumerate(timing.get("eval_parts", []), 1):
         what = f"{p['evals']} evaluations" if "evals" in p else "evaluations (count not recorded)"
