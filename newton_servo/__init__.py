@@ -13,3 +13,15 @@ _wp.config.log_level = _wp.LOG_WARNING  # no start-up banner or module-load line
 _root = _pathlib.Path(__file__).resolve().parent.parent
 if (_root / "kernels" / "__init__.py").is_file() and str(_root) not in __path__:
     __path__.append(str(_root))
+
+
+def _register() -> None:
+    """`gymnasium.make("NewtonServo-v0")` / `make_vec(...)` (newton_servo.sim.gym_env; nothing heavy imported now)."""
+    import gymnasium  # noqa: PLC0415
+
+    if "NewtonServo-v0" not in gymnasium.registry:
+        gymnasium.register(id="NewtonServo-v0", entry_point="newton_servo.sim.gym_env:make_env",
+                           vector_entry_point="newton_servo.sim.gym_env:make_vector_env")
+
+
+_register()

@@ -35,6 +35,9 @@ def main(argv: list[str]) -> int:
                    help="--train: a training row per torch thread count (default: torch's own)")
     p.add_argument("--rollout-graph", action="store_true",
                    help="--train on CUDA: a second row per count with the rollout replayed as one CUDA graph")
+    p.add_argument("--sb3", action="store_true",
+                   help="Stable-Baselines3 PPO's training env-steps/s on the one-environment wrapper and on the "
+                        "vector adapter at the first of --counts (default 1,024) environments, CPU (the sb3 extra)")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
@@ -43,6 +46,8 @@ def main(argv: list[str]) -> int:
         return _memory(args, device, machine)
     if args.train:
         return _train(args, device, machine)
+    if args.sb3:
+        return _sb3(args, machine_name("cpu"))
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
@@ -81,6 +86,18 @@ def _train(args, device: str, machine: str) -> int:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})
     print(format_train_rows(rows, machine))
+    return 0
+
+
+def _sb3(args, machine: str) -> int:
+    from newton_servo.tools.sb3_bench import format_sb3_rows, run_sb3_bench  # noqa: PLC0415 (the sb3 extra)
+
+    rows = run_sb3_bench(num_envs=(args.counts or [1024])[0], updates=args.iterations // 2 or 1,
+                         progress=lambda s: print(s, flush=True))
+    if args.json:
+        atomic_write_json(args.json, {"machine": machine, "device": "cpu", "python": platform.python_version(),
+                                      "rows": rows})
+    print(format_sb3_rows(rows, machine))
     return 0
 
 

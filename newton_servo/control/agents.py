@@ -19,6 +19,24 @@ from newton_servo.runio import RunError, load_checkpoint
 DEFAULT_GAINS = REPO_ROOT / "configs" / "classical_gains.json"
 
 
+class FunctionAgent:
+    """Any policy as an evaluation agent: `act(obs)` maps a batch of policy observations (numpy, one row per
+    environment, the observation variant's numbers) to a batch of actions in [-1, 1] (numpy or torch), as the
+    policies of other libraries act (Stable-Baselines3's `model.predict(obs, deterministic=True)[0]`, skrl's or a
+    cleanrl-style actor's mean). Memoryless: `reset` does nothing."""
+
+    def __init__(self, act, device: str = "cpu", name: str = "policy"):
+        self.act, self.device, self.name = act, device, name
+
+    def reset(self, done: torch.Tensor | None = None) -> None:
+        pass
+
+    @torch.inference_mode()
+    def __call__(self, obs: TensorDict, obs_full: torch.Tensor) -> torch.Tensor:
+        out = self.act(obs["policy"].cpu().numpy())
+        return torch.as_tensor(out, dtype=torch.float32, device=self.device).reshape(obs["policy"].shape[0], -1)
+
+
 class PolicyAgent:
     """The deterministic (mean) action of a trained actor."""
 
