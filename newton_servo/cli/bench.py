@@ -35,6 +35,8 @@ def main(argv: list[str]) -> int:
                    help="--train: a training row per torch thread count (default: torch's own)")
     p.add_argument("--rollout-graph", action="store_true",
                    help="--train on CUDA: a second row per count with the rollout replayed as one CUDA graph")
+    p.add_argument("--profile-update", action="store_true",
+                   help="--train: also print torch.profiler's table of one PPO update at the first count")
     p.add_argument("--sb3", action="store_true",
                    help="Stable-Baselines3 PPO's training env-steps/s on the one-environment wrapper and on the "
                         "vector adapter at the first of --counts (default 1,024) environments, CPU (the sb3 extra)")
@@ -86,6 +88,10 @@ def _train(args, device: str, machine: str) -> int:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})
     print(format_train_rows(rows, machine))
+    if args.profile_update:
+        from newton_servo.tools.train_bench import profile_update  # noqa: PLC0415
+
+        print(f"\nmachine: {machine}\n" + profile_update(device, rows[0]["num_envs"]))
     return 0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import statistics
 import tempfile
+import time
 
 import torch
 
@@ -72,6 +73,39 @@ def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float 
                          f"{row['iteration_ms']:.1f} ms: collection {row['collect_ms']:.1f}, update "
                          f"{row['update_ms']:.1f})")
     return rows
+
+
+def profile_update(device: str, num_envs: int, rows: int = 25) -> str:
+    """torch.profiler's table (by self CPU time) of one PPO update of the main job's recipe, after a few iterations
+    and a fresh rollout, with the update's wall-clock above it."""
+    from torch.profiler import ProfilerActivity, profile  # noqa: PLC0415
+
+    from newton_servo.rl.rollout import Rollout  # noqa: PLC0415
+    from newton_servo.rl.train import train  # noqa: PLC0415
+    from newton_servo.rl.train_config import make_train_config  # noqa: PLC0415
+
+    cfg = make_train_config(device, num_envs, 0, iterations=4, save_interval=10**6)
+    with tempfile.TemporaryDirectory() as d:
+        runner = train(cfg, f"{d}/run", quiet=True)
+    alg, steps = runner.alg, cfg.ppo.num_steps_per_env
+    rollout = Rollout(runner.env, alg, _NoLog(), steps)
+    with torch.inference_mode():
+        alg.compute_returns(rollout.collect(runner.env.get_observations()))
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        t0 = time.perf_counter()
+        alg.update()
+        wall = time.perf_counter() - t0
+    head = (f"one PPO update at {num_envs:,} environments on {device} ({steps} steps, {cfg.ppo.num_learning_epochs} "
+            f"epochs x {cfg.ppo.num_mini_batches} mini-batches of {steps * num_envs // cfg.ppo.num_mini_batches:,}), "
+            f"torch {torch.__version__}, {torch.get_num_threads()} threads: {wall * 1e3:.1f} ms")
+    return head + "\n" + prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
+class _NoLog:
+    """The rollout's statistics hook, doing nothing (a profile of the update needs none)."""
+
+    def add_step(self) -> None:
+        pass
 
 
 def format_train_rows(rows: list[dict], machine: str) -> str:

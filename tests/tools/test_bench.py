@@ -58,3 +58,12 @@ def test_bench_train_measures_whole_iterations_beside_the_environment(tmp_path, 
     assert row["train_env_steps_per_s"] < row["rollout_env_steps_per_s"]  # the update costs time
     assert row["env_env_steps_per_s"] > 0 and row["policy_env_steps_per_s"] > 0
     assert any(x.startswith("| 16 | eager |") for x in r.stdout.splitlines())  # the table a person reads
+
+
+def test_profile_update_times_one_update_and_lists_its_operators():
+    from newton_servo.tools.train_bench import profile_update  # noqa: PLC0415
+
+    text = profile_update("cpu", 16, rows=10)
+    head, table = text.split("\n", 1)
+    assert "mini-batches of 96" in head and float(head.rsplit(": ", 1)[1].split(" ms")[0]) > 0  # 24 x 16 / 4
+    assert "aten::" in table and "Self CPU" in table  # an operator table of the update's work
