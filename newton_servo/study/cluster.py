@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import os
 import pathlib
 import queue
 import socket
+import sys
 import tempfile
 import threading
 
@@ -199,14 +201,17 @@ def task_device(device: str) -> str:
     return "cuda:0" if device.startswith("cuda") else device
 
 
-def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool, threads: int, revision: dict):
+def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool, threads: int, revision: dict,
+               argv: list[str]):
     """Train one run (a Ray streaming task): yields {'kind': 'start'}, one {'kind': 'checkpoint'} per checkpoint
     saved and {'kind': 'end'}, each with the run folder's changed files, the files it removed and the new lines of
-    its log."""
-    from newton_servo.rl.train import train_job  # noqa: PLC0415 (newton, rsl-rl: on the node only)
+    its log. The run records `argv`, the driver's command line, as the command that made it."""
     import torch  # noqa: PLC0415
 
+    from newton_servo.rl.train import train_job  # noqa: PLC0415 (newton, rsl-rl: on the node only)
+
     check_code(revision)
+    sys.argv = list(argv)  # a worker process runs one task at a time; config.json's `command` reads it
     torch.set_num_threads(max(1, threads))
     cfg = from_dict(TrainConfig, cfg_dict)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, device=task_device(cfg.env.device)))
@@ -263,6 +268,12 @@ def eval_task(fn, args: tuple, files: dict[str, bytes], revision: dict) -> dict:
 # ---- on the driver
 
 
+@functools.lru_cache(maxsize=None)
+def _remote(ray, fn):
+    """`ray.remote(fn)`, made once per process (Ray exports a remote function when it is made)."""
+    return ray.remote(fn)
+
+
 class RemoteRun:
     """A training task as the study's signal handler sees its subprocesses: `send_signal` and `kill` cancel it (the
     driver keeps the newest checkpoint it received, which the next call goes on from)."""
@@ -290,10 +301,11 @@ def remote_train(rc: RayConfig, train_cfg: TrainConfig, path: pathlib.Path, resu
     sends into `path` and its log into `log_file`; its 'end' message. Raises Ray's exception where the task died or
     was cancelled, the run's own where it failed."""
     ray = connect(rc, train_cfg.env.device)
-    task = ray.remote(train_task).options(num_returns="streaming", max_retries=0, name=f"train {path.name}",
-                                          **rc.resources(train_cfg.env.device))
+    task = _remote(ray, train_task).options(num_returns="streaming", max_retries=0, name=f"train {path.name}",
+                                            **rc.resources(train_cfg.env.device))
     files = pack(path, [path]) if resume else {}  # what it goes on from
-    ref = task.remote(to_dict(train_cfg), path.name, files, resume, max(1, int(rc.cpus_per_task)), git_revision())
+    ref = task.remote(to_dict(train_cfg), path.name, files, resume, max(1, int(rc.cpus_per_task)), git_revision(),
+                      sys.argv)
     handle = RemoteRun(ray, ref)
     if procs is not None:
         procs.add(handle)
@@ -331,7 +343,7 @@ def remote_evaluations(rc: RayConfig, device: str, jobs: list[RemoteEval], on_re
     passed), calling `on_result(job, result)` as each ends; how many were not started. A task that dies is
     started again by Ray (`rc.retries`)."""
     ray = connect(rc, device)
-    task = ray.remote(eval_task).options(max_retries=rc.retries, **rc.resources(device))
+    task = _remote(ray, eval_task).options(max_retries=rc.retries, **rc.resources(device))
     slots = node_task_slots(ray, rc, device)
     revision, pending, todo = git_revision(), {}, list(jobs)
     try:

@@ -57,6 +57,10 @@ def test_a_sweep_on_ray_writes_the_tables_of_one_without(tmp_path, repo_root, ra
     assert all(p.get("ray") and p["machine"].startswith("Ray cluster of 1 node") for p in timing["train_parts"])
     attempts = json.loads(next(on.glob("budget_768/runs/direct-full-s0.ray.json")).read_text())["attempts"]
     assert [a["outcome"] for a in attempts] == ["trained"]
+    from newton_servo.rl.train import command_line  # noqa: PLC0415
+
+    made = json.loads((on / "budget_768" / "runs" / "direct-full-s0" / "config.json").read_text())
+    assert made["command"] == command_line()  # the driver's command, not the Ray worker's
 
 
 def test_a_killed_training_task_resumes_from_its_newest_checkpoint(tmp_path, ray_cluster):
