@@ -33,7 +33,7 @@ import threading
 from newton_servo.config import from_dict, to_dict
 from newton_servo.rl.selection import run_policy
 from newton_servo.rl.train_config import TrainConfig
-from newton_servo.runio import RunError, atomic_write_bytes, git_revision, list_checkpoints
+from newton_servo.runio import RunError, atomic_write_bytes, atomic_write_json, git_revision, list_checkpoints
 
 LOCAL = "local"
 """`--ray local`: a Ray cluster of this machine's cores, started for the call (and stopped with it)."""
@@ -43,6 +43,11 @@ LAST = ("policy.onnx",)
 """Written after everything else: a run folder with its exported policy is a finished one (`run_done`)."""
 SKIP = (".lock",)
 """A run folder's files that stay on the task's node (the lock names the node's process)."""
+
+
+def sent(path: pathlib.Path) -> bool:
+    """Whether a task's file travels to the driver or a driver's to a task: not `SKIP`, not a half-written `.tmp`."""
+    return path.name not in SKIP and not path.name.endswith(".tmp")
 _CONNECTING = threading.Lock()
 
 
@@ -134,9 +139,7 @@ def pack(root: pathlib.Path, paths) -> dict[str, bytes]:
     out = {}
     for path in map(pathlib.Path, paths):
         files = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path] if path.is_file() else []
-        for f in files:
-            if f.name not in SKIP and not f.name.endswith(".tmp"):
-                out[str(f.relative_to(root))] = f.read_bytes()
+        out.update((str(f.relative_to(root)), f.read_bytes()) for f in files if sent(f))
     return out
 
 
@@ -175,7 +178,7 @@ class FolderWatch:
     def changes(self) -> tuple[dict[str, bytes], list[str]]:
         now = {}
         for p in sorted(self.folder.iterdir()) if self.folder.is_dir() else []:
-            if p.is_file() and p.name not in SKIP and not p.name.endswith(".tmp"):
+            if p.is_file() and sent(p):
                 st = p.stat()
                 now[p.name] = (st.st_size, st.st_mtime_ns)
         changed = {name: (self.folder / name).read_bytes() for name, key in now.items() if self.seen.get(name) != key}
@@ -199,6 +202,12 @@ def check_code(revision: dict) -> None:
 def task_device(device: str) -> str:
     """A study's device as a task sees it: Ray gives a GPU task its GPU as the only visible one."""
     return "cuda:0" if device.startswith("cuda") else device
+
+
+def on_node(cfg, folder: str):
+    """A study's config (with `out`, `ray` and `device`) as an evaluation task sees it: the study's folder is the
+    one its files were sent to, it starts no cluster of its own, its device is the node's."""
+    return dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device))
 
 
 def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool, threads: int, revision: dict,
@@ -257,12 +266,12 @@ def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool,
         thread.join()
 
 
-def eval_task(fn, args: tuple, files: dict[str, bytes], revision: dict) -> dict:
-    """One evaluation (a Ray task): `files` written under a temporary folder, then `fn(folder, *args)`."""
+def eval_task(fn, cfg, args: tuple, files: dict[str, bytes], revision: dict) -> dict:
+    """One evaluation (a Ray task): `files` written under a temporary folder, then `fn(on_node(cfg, folder), *args)`."""
     check_code(revision)
     with tempfile.TemporaryDirectory(prefix="newton-servo-ray-") as tmp:
         unpack(pathlib.Path(tmp), files)
-        return fn(tmp, *args)
+        return fn(on_node(cfg, tmp), *args)
 
 
 # ---- on the driver
@@ -328,20 +337,22 @@ def remote_train(rc: RayConfig, train_cfg: TrainConfig, path: pathlib.Path, resu
 
 @dataclasses.dataclass(frozen=True)
 class RemoteEval:
-    """One evaluation to run as a task: `fn(folder, *args)` on a node, given the files at `paths` (relative to
-    `root` there as here); its result goes to `out`."""
+    """One evaluation to run as a task: `fn(on_node(cfg, folder), *args)` on a node, given the files at `paths`
+    (relative to the study's folder `cfg.out` there as here); its result is written to `out`. `job` is the study's
+    own record of it, handed back with the result."""
 
     out: pathlib.Path
     fn: object
+    cfg: object
     args: tuple
-    root: pathlib.Path
+    job: object
     paths: tuple = ()
 
 
 def remote_evaluations(rc: RayConfig, device: str, jobs: list[RemoteEval], on_result, deadline) -> int:
     """Run `jobs` as tasks (as many in flight as the cluster runs at once, none started once `deadline` has
-    passed), calling `on_result(job, result)` as each ends; how many were not started. A task that dies is
-    started again by Ray (`rc.retries`)."""
+    passed), writing each result to its `out` and then calling `on_result(job.job, result)` as each ends; how many
+    were not started. A task that dies is started again by Ray (`rc.retries`)."""
     ray = connect(rc, device)
     task = _remote(ray, eval_task).options(max_retries=rc.retries, **rc.resources(device))
     slots = node_task_slots(ray, rc, device)
@@ -350,12 +361,15 @@ def remote_evaluations(rc: RayConfig, device: str, jobs: list[RemoteEval], on_re
         while todo or pending:
             while todo and len(pending) < slots and not deadline.passed():
                 job = todo.pop(0)
-                pending[task.remote(job.fn, job.args, pack(job.root, job.paths), revision)] = job
+                files = pack(pathlib.Path(job.cfg.out), job.paths)
+                pending[task.remote(job.fn, job.cfg, job.args, files, revision)] = job
             if not pending:
                 break
             ready, _ = ray.wait(list(pending), num_returns=1)
             job = pending.pop(ready[0])
-            on_result(job, ray.get(ready[0]))
+            result = ray.get(ready[0])
+            atomic_write_json(job.out, result)
+            on_result(job.job, result)
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)

@@ -118,27 +118,18 @@ def _run_on_cluster(cfg: StudyConfig, todo: list[EvalJob], stale: list[EvalJob],
     """`run_evaluations` as Ray tasks, each sent the files of the policy it evaluates."""
     from newton_servo.study import cluster  # noqa: PLC0415 (imports Ray)
 
-    root = pathlib.Path(cfg.out)
-    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_sent, (cfg, job), root, () if job.method.classical
+    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_job, cfg, (job, {}), job, () if job.method.classical
                                  else tuple(cluster.policy_files(run_dir(cfg, job.method.run(job.seed)))))
               for job in todo]
-    done: list = []
+    done: list[EvalJob] = []
 
-    def write(item, res: dict) -> None:
-        atomic_write_json(item.out, res)
-        done.append(item.args[1])
+    def logged(job: EvalJob, res: dict) -> None:
+        done.append(job)
         if not quiet:
-            log_eval(len(done), len(todo), f"{item.args[1].agent} [{item.args[1].condition}]", res)
+            log_eval(len(done), len(todo), f"{job.agent} [{job.condition}]", res)
 
-    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
+    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, logged, deadline)
     return EvalPart(time.time() - t0, len(done), left, sum(j in stale for j in done))
-
-
-def evaluate_sent(folder: str, cfg: StudyConfig, job: EvalJob) -> dict:
-    """`evaluate_job` on a Ray node, where the files it reads were sent under `folder`."""
-    from newton_servo.study.cluster import task_device  # noqa: PLC0415
-
-    return evaluate_job(dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device)), job, {})
 
 
 def eval_config(cfg: StudyConfig, job: EvalJob) -> EvalConfig:

@@ -201,24 +201,15 @@ def _run_on_cluster(cfg: ReacquisitionConfig, todo: list, deadline: Deadline, qu
         policy = [] if agent.controller else cluster.policy_files(agent_run(cfg, agent, seed))
         return tuple(policy + ([scene_path(cfg, cond.scene)] if cond.scene else []))
 
-    remote = [cluster.RemoteEval(eval_path(cfg, a.name, s, c.name), evaluate_sent, (cfg, a, s, c),
-                                 pathlib.Path(cfg.out), files(a, s, c)) for a, s, c in todo]
+    remote = [cluster.RemoteEval(eval_path(cfg, a.name, s, c.name), evaluate_one, cfg, (a, s, c), (a, s, c),
+                                 files(a, s, c)) for a, s, c in todo]
 
-    def write(item, result: dict) -> None:
-        atomic_write_json(item.out, result)
+    def logged(job: tuple, result: dict) -> None:
         if not quiet:
-            agent, seed, cond = item.args[1:]
+            agent, seed, cond = job
             _log_eval(f"{agent.name}-s{seed} {cond.name}", result, result.get("wall_s", float("nan")))
 
-    return cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
-
-
-def evaluate_sent(folder: str, cfg: ReacquisitionConfig, agent: Agent, seed: int, cond: Condition) -> dict:
-    """`evaluate_one` on a Ray node, where the files it reads were sent under `folder`."""
-    from newton_servo.study.cluster import task_device  # noqa: PLC0415
-
-    return evaluate_one(dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device)), agent, seed,
-                        cond)
+    return cluster.remote_evaluations(cfg.ray, cfg.device, remote, logged, deadline)
 
 
 def run_study(cfg: ReacquisitionConfig, quiet: bool = False) -> int:

@@ -23,8 +23,8 @@ from newton_servo.control.tuning import CEMConfig, tuning_task_record
 from newton_servo.evaluation.gains import tune
 from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 from newton_servo.evaluation.settings import shared_settings
-from newton_servo.rl.train_config import load_run_config
 from newton_servo.rl.selection import run_policy
+from newton_servo.rl.train_config import load_run_config
 from newton_servo.runio import RunError, atomic_write_json, git_revision, read_json
 from newton_servo.sim.env import ServoEnv
 from newton_servo.sim.scene import ensure_default_scene
@@ -231,25 +231,21 @@ def _run_on_cluster(cfg: RealismConfig, todo: list[RealismEval], deadline: Deadl
             return ()
         return tuple(cluster.policy_files(run_dir(train_study(cfg, job.agent.variant), VISUAL.run(job.seed))))
 
-    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_sent, (cfg, job, agent_gains(cfg, job) if
-                                 job.agent.classical else None), pathlib.Path(cfg.out), files(job)) for job in todo]
-    done: list = []
+    remote = [cluster.RemoteEval(eval_path(cfg, job), evaluate_on_node, cfg, (job, agent_gains(cfg, job) if
+                                 job.agent.classical else None), job, files(job)) for job in todo]
+    done: list[RealismEval] = []
 
-    def write(item, res: dict) -> None:
-        atomic_write_json(item.out, res)
-        done.append(item)
+    def logged(job: RealismEval, res: dict) -> None:
+        done.append(job)
         if not quiet:
-            log_eval(len(done), len(todo), f"{item.args[1].name} [{item.args[1].condition}]", res)
+            log_eval(len(done), len(todo), f"{job.name} [{job.condition}]", res)
 
-    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, write, deadline)
+    left = cluster.remote_evaluations(cfg.ray, cfg.device, remote, logged, deadline)
     return len(done), left
 
 
-def evaluate_sent(folder: str, cfg: RealismConfig, job: RealismEval, gains: ServoGains | None) -> dict:
-    """`evaluate` on a Ray node, where the files it reads were sent under `folder`."""
-    from newton_servo.study.cluster import task_device  # noqa: PLC0415
-
-    cfg = dataclasses.replace(cfg, out=folder, ray=None, device=task_device(cfg.device))
+def evaluate_on_node(cfg: RealismConfig, job: RealismEval, gains: ServoGains | None) -> dict:
+    """`evaluate` in a task of its own (an environment of its condition, no policies held)."""
     return evaluate(cfg, job, condition_batch_env(cfg, job.condition), {}, gains)
 
 
