@@ -40,10 +40,14 @@ def main(argv: list[str]) -> int:
     p.add_argument("--sb3", action="store_true",
                    help="Stable-Baselines3 PPO's training env-steps/s on the one-environment wrapper and on the "
                         "vector adapter at the first of --counts (default 1,024) environments, CPU (the sb3 extra)")
+    p.add_argument("--cpu-graph", choices=["on", "off", "both"], default="on",
+                   help="on a CPU: each step as Warp's CPU graph (on, the default), its kernels launched one by one "
+                        "(off), or a row of each side by side (both); with --train too")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
     machine = machine_name(device)
+    args.cpu_graphs = {"on": (True,), "off": (False,), "both": (False, True)}[args.cpu_graph]
     if args.memory:
         return _memory(args, device, machine)
     if args.train:
@@ -53,7 +57,7 @@ def main(argv: list[str]) -> int:
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
-                     realisms=tuple(args.realism), blobs=tuple(args.blob))
+                     realisms=tuple(args.realism), blobs=tuple(args.blob), cpu_graphs=args.cpu_graphs)
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "seconds_per_point": args.seconds,
                                       "solver": args.solver, "python": platform.python_version(), "rows": rows})
@@ -83,7 +87,7 @@ def _train(args, device: str, machine: str) -> int:
     print(f"[newton-servo] training iterations on {device}: {machine}", flush=True)
     rows = run_train_bench(device, counts=args.counts, iterations=args.iterations, min_s=args.seconds,
                            progress=lambda s: print(s, flush=True), rollout_graph=args.rollout_graph,
-                           threads=args.threads)
+                           threads=args.threads, cpu_graphs=args.cpu_graphs)
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})

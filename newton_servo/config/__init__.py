@@ -92,6 +92,9 @@ class SimConfig:
     same semi-implicit Euler update to a free body's wrench; their trajectories agree to 1e-4 m."""
     use_cuda_graph: bool = True
     """Capture the substeps and cue kernels as one CUDA graph (CUDA devices only)."""
+    cpu_graph: bool = True
+    """On a CPU, record a step's launches once as a Warp CPU graph (Warp's API capture) and replay it in C++ each
+    step, without Python's cost per launch; it gives the launches' own results bit for bit."""
 
     @property
     def policy_dt_s(self) -> float:

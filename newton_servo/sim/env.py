@@ -86,7 +86,7 @@ class ServoEnv(VecEnv):
         if wp.get_device(self.device).is_cuda:
             torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(self.device)))
         self.reset()
-        if wp.get_device(self.device).is_cuda and cfg.sim.use_cuda_graph and self._graph_capturable():
+        if self._graph_capturable():
             self._graph = self._capture(self._simulate)
 
     def _build_physics(self) -> None:
@@ -167,13 +167,14 @@ class ServoEnv(VecEnv):
         self._flip = 0
 
     def _capture(self, fn):
-        """`fn`'s launches as one CUDA graph (recorded, not run), or None where capture is not possible."""
+        """`fn`'s launches as one graph (a CUDA graph, or on a CPU Warp's recorded launches), or None where capture
+        is not possible."""
         try:
             with wp.ScopedCapture(device=self.device) as capture:
                 fn()
             return capture.graph
         except Exception as exc:  # e.g. a solver or renderer that syncs with the host
-            warnings.warn(f"CUDA graph capture failed ({type(exc).__name__}: {exc}); stepping without a graph")
+            warnings.warn(f"graph capture failed ({type(exc).__name__}: {exc}); stepping without a graph")
             return None
 
     # ----------------------------------------------------------------------------------------------
@@ -410,11 +411,14 @@ class ServoEnv(VecEnv):
 
     @property
     def graphed(self) -> bool:
-        """Whether each step is one captured CUDA graph."""
+        """Whether each step is one captured graph (CUDA's, or Warp's CPU graph)."""
         return self._graph is not None
 
     def _graph_capturable(self) -> bool:
-        return wp.is_mempool_enabled(wp.get_device(self.device))
+        dev, sim = wp.get_device(self.device), self.cfg.sim
+        if dev.is_cuda:
+            return sim.use_cuda_graph and wp.is_mempool_enabled(dev)
+        return sim.cpu_graph
 
     def _write_params(self) -> None:
         self.params.assign([make_runtime_params(self.task_params, self.conditions, self.cfg.sim.policy_dt_s)])

@@ -46,33 +46,41 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
 
 
 def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print,
-                    rollout_graph: bool = False, threads=None) -> list[dict]:
+                    rollout_graph: bool = False, threads=None, cpu_graphs=(True,)) -> list[dict]:
     """For each count: the environment alone, the environment with the actor, and whole training iterations (with
     `rollout_graph` on CUDA, a second training row with the rollout replayed as one CUDA graph; with `threads`, one
-    training row per torch thread count, `torch.set_num_threads`)."""
-    counts = counts or (CUDA_TRAIN_COUNTS if device.startswith("cuda") else CPU_TRAIN_COUNTS)
+    training row per torch thread count, `torch.set_num_threads`; on a CPU, rows with and without the step graph as
+    `cpu_graphs` says)."""
+    cuda = device.startswith("cuda")
+    counts = counts or (CUDA_TRAIN_COUNTS if cuda else CPU_TRAIN_COUNTS)
     default_threads = torch.get_num_threads()
     rows = []
     for n in counts:
-        env_only = bench_one("rasterised", n, device, min_s=min_s)
-        with_policy = bench_one("rasterised+policy", n, device, min_s=min_s)
-        settings = [(g, k) for g in ((False, True) if rollout_graph else (False,)) for k in (threads or (None,))]
-        for graph, k in settings:
-            torch.set_num_threads(k or default_threads)
-            try:
-                row = measure_training(device, n, iterations=iterations, overrides={"ppo.cuda_graph_rollout": graph})
-            finally:
-                torch.set_num_threads(default_threads)
-            row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
-                       policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph)
-            rows.append(row)
-            if progress:
-                progress(f"  {n:>8} envs{' (rollout graph)' if graph else ''}: environment "
-                         f"{row['env_env_steps_per_s']:,.0f}, with the actor {row['policy_env_steps_per_s']:,.0f}, "
-                         f"training {row['train_env_steps_per_s']:,.0f} env-steps/s (iteration "
-                         f"{row['iteration_ms']:.1f} ms: collection {row['collect_ms']:.1f}, update "
-                         f"{row['update_ms']:.1f})")
+        for step_graph in cpu_graphs if not cuda else (True,):
+            env_only = bench_one("rasterised", n, device, min_s=min_s, cpu_graph=step_graph)
+            with_policy = bench_one("rasterised+policy", n, device, min_s=min_s, cpu_graph=step_graph)
+            settings = [(g, k) for g in ((False, True) if rollout_graph else (False,)) for k in (threads or (None,))]
+            for graph, k in settings:
+                torch.set_num_threads(k or default_threads)
+                try:
+                    row = measure_training(device, n, iterations=iterations, overrides={
+                        "ppo.cuda_graph_rollout": graph, "env.sim.cpu_graph": step_graph})
+                finally:
+                    torch.set_num_threads(default_threads)
+                row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
+                           policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph)
+                rows.append(row)
+                _progress(progress, n, row)
     return rows
+
+
+def _progress(progress, n: int, row: dict) -> None:
+    if progress:
+        progress(f"  {n:>8} envs{' (rollout graph)' if row['rollout_graph'] else ''}"
+                 f"{'' if row['graph'] else ' (no step graph)'}: environment "
+                 f"{row['env_env_steps_per_s']:,.0f}, with the actor {row['policy_env_steps_per_s']:,.0f}, "
+                 f"training {row['train_env_steps_per_s']:,.0f} env-steps/s (iteration {row['iteration_ms']:.1f} ms: "
+                 f"collection {row['collect_ms']:.1f}, update {row['update_ms']:.1f})")
 
 
 def profile_update(device: str, num_envs: int, rows: int = 25) -> str:
@@ -110,11 +118,12 @@ class _NoLog:
 
 def format_train_rows(rows: list[dict], machine: str) -> str:
     lines = [f"machine: {machine}", "",
-             "| envs | rollout | environment env-steps/s | with the actor | training env-steps/s | "
+             "| envs | step | rollout | environment env-steps/s | with the actor | training env-steps/s | "
              "of the environment's | iteration ms | collection ms | update ms | torch threads |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['num_envs']:,} | {'graph' if r.get('rollout_graph') else 'eager'} | "
+        lines.append(f"| {r['num_envs']:,} | {'graph' if r['graph'] else 'kernels'} | "
+                     f"{'graph' if r.get('rollout_graph') else 'eager'} | "
                      f"{r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
                      f"{r['train_env_steps_per_s']:,.0f} | "
                      f"{100 * r['train_env_steps_per_s'] / r['env_env_steps_per_s']:.0f} % | {r['iteration_ms']:.1f} | "
