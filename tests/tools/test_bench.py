@@ -57,7 +57,18 @@ def test_bench_train_measures_whole_iterations_beside_the_environment(tmp_path, 
     assert row["iteration_ms"] >= max(row["collect_ms"], row["update_ms"])
     assert row["train_env_steps_per_s"] < row["rollout_env_steps_per_s"]  # the update costs time
     assert row["env_env_steps_per_s"] > 0 and row["policy_env_steps_per_s"] > 0
-    assert any(x.startswith("| 16 | eager |") for x in r.stdout.splitlines())  # the table a person reads
+    assert row["graph"]  # the CPU step graph, on by default
+    assert any(x.startswith("| 16 | graph | eager |") for x in r.stdout.splitlines())  # the table a person reads
+
+
+def test_bench_measures_the_cpu_step_graph_against_the_kernels_one_by_one(tmp_path, repo_root):
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, "scripts/bench.py", "--device", "cpu", "--counts", "8", "--seconds", "0.05",
+                        "--modes", "rasterised", "--cpu-graph", "both", "--json", str(out)], cwd=repo_root,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert [row["graph"] for row in json.loads(out.read_text())["rows"]] == [False, True]
+    assert "| rasterised | ideal | merged | 8 | no |" in r.stdout and "| rasterised | ideal | merged | 8 | yes |" in r.stdout
 
 
 def test_profile_update_times_one_update_and_lists_its_operators():
