@@ -18,23 +18,32 @@ PER_EVALUATION = ("device", "num_envs", "obs", "task", "conditions")
 
 
 ADDED_LATER = ("vehicle", "timing", "sensors", "air", "randomization")
-"""Config groups added after evaluations were committed. A record without one of them, or without a field of one
-(added after the record), was made with its default: every field added to these groups defaults to the behaviour
-before it."""
+"""Config groups added after evaluations were committed (as were fields of other groups: the blob rule's, the reset's
+tilt and rates). A record without a group, or without a field of one (added after the record), was made with its
+default: every field added to EnvConfig defaults to the behaviour before it."""
 
 
 @functools.lru_cache(maxsize=1)
-def _added_defaults() -> dict:
+def _group_defaults() -> dict:
     saved = json.loads(json.dumps(to_dict(EnvConfig())))
-    return {k: saved[k] for k in ADDED_LATER}
+    return {k: v for k, v in saved.items() if isinstance(v, dict) and k not in PER_EVALUATION}
+
+
+HOW_A_STEP_RUNS = ("use_cuda_graph", "cpu_graph")
+"""`sim` fields that choose how a step is launched (as one graph or kernel by kernel), not what it computes: the
+graphs give the launches' own results (`tests/sim/test_cpu_graph.py`), so they are not settings an evaluation
+shares."""
 
 
 def shared_settings(env: dict) -> dict:
     """The settings of a saved environment config that every evaluation of a study shares."""
     out = {k: v for k, v in env.items() if k not in PER_EVALUATION}
-    for group, defaults in _added_defaults().items():
+    for group, defaults in _group_defaults().items():
         saved = out.get(group)
-        out[group] = {**defaults, **saved} if isinstance(saved, dict) else defaults
+        if isinstance(saved, dict) or group in ADDED_LATER:
+            out[group] = {**defaults, **saved} if isinstance(saved, dict) else defaults
+    if isinstance(out.get("sim"), dict):
+        out["sim"] = {k: v for k, v in out["sim"].items() if k not in HOW_A_STEP_RUNS}
     if isinstance(out.get("scene"), dict):  # the study always uses the default scene; its path is per checkout
         out["scene"] = {k: v for k, v in out["scene"].items() if k not in ("usd_path", "sha256")}
     return out
