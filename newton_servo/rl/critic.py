@@ -57,7 +57,7 @@ class Critic:
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
-        return float(loss)
+        return float(loss.detach())
 
 
 def lambda_returns(rewards: np.ndarray, alive: np.ndarray, values: np.ndarray, gamma: float, lam: float) -> np.ndarray:

@@ -13,14 +13,23 @@ returns and losses against a verbatim copy of rsl-rl's loop on the same seed), a
 - every later one is a single `graph.replay()`. What Python keeps between steps (the storage's step counter) is
   set after a replay as the body leaves it; the observations are the buffers the capture read and wrote.
 
-The graph is on only where asked (`ppo.cuda_graph_rollout`), on a single CUDA device, for MLP models without RND
-or symmetry; elsewhere `collect` is the body, eagerly.
+The graph is on only where asked (`ppo.cuda_graph_rollout`), on a single CUDA device, for MLP models with a Gaussian
+action distribution, without RND or symmetry; elsewhere `collect` is the body, eagerly. With the graph on, the actor
+samples as mean + std * N(0, 1) (`capture_safe_sampling`): torch.normal with tensor arguments checks std >= 0 on the
+host, a synchronisation that a capture refuses; the draw is the same distribution, from the same generator.
 """
 
 from __future__ import annotations
 
 import torch
 import warp as wp
+from rsl_rl.modules.distribution import GaussianDistribution
+
+
+def capture_safe_sampling(dist: GaussianDistribution) -> None:
+    """Make `dist.sample()` draw mean + std * N(0, 1): the values torch.normal gives from the same generator state,
+    without its host-side check of std (module doc)."""
+    dist.sample = lambda: dist.mean + dist.std * torch.randn_like(dist.mean)
 
 
 class Rollout:
@@ -29,6 +38,8 @@ class Rollout:
     def __init__(self, env, alg, log, num_steps: int, graph: bool = False):
         self.env, self.alg, self.log, self.num_steps = env, alg, log, int(num_steps)
         self.graph = bool(graph) and self.graph_supported()
+        if self.graph:
+            capture_safe_sampling(alg.actor.distribution)
         self._graph: torch.cuda.CUDAGraph | None = None
         self._warmed_up = False
         self._obs_in = self._obs_out = None
@@ -37,6 +48,7 @@ class Rollout:
         alg = self.alg
         return (str(alg.device).startswith("cuda") and str(self.env.device) == str(alg.device) and not alg.is_multi_gpu
                 and alg.rnd is None and alg.symmetry is None and not alg.actor.is_recurrent
+                and isinstance(alg.actor.distribution, GaussianDistribution)
                 and not alg.critic.is_recurrent)
 
     def body(self, obs, live: bool = False):

@@ -1,6 +1,6 @@
 """`newton_servo.rl.rollout`: the rollout body is rsl-rl's collection loop (CPU: the same samples, returns and
 losses on the same seed as a verbatim copy of `OnPolicyRunner.learn`'s loop), and the replayed CUDA graph gives the
-eager body's storage (CUDA only)."""
+eager body's storage (CUDA only), with the actor's own random draws too."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import torch
 
 from newton_servo.config import apply_overrides
 from newton_servo.rl.logger import IterationLog
-from newton_servo.rl.rollout import Rollout
+from newton_servo.rl.rollout import Rollout, capture_safe_sampling
 from newton_servo.rl.train import make_runner
 from newton_servo.rl.train_config import TrainConfig
 
@@ -96,3 +96,39 @@ def test_the_replayed_rollout_graph_fills_the_storage_as_the_eager_body(tmp_path
             runner.alg.storage.clear()
         for key in (*FIELDS, "obs", "log"):
             torch.testing.assert_close(seen["graph"][key], seen["eager"][key], rtol=1e-5, atol=1e-5, msg=f"{key} {it}")
+
+
+def test_capture_safe_sampling_draws_torch_normals_values(tmp_path):
+    """The graph's sampler (mean + std * N(0, 1)) gives torch.normal's values from the same generator state."""
+    dist = _runner(tmp_path, "r").alg.actor.distribution
+    dist.update(torch.randn(64, 4))
+    torch.manual_seed(3)
+    expected = dist.sample()
+    capture_safe_sampling(dist)
+    torch.manual_seed(3)
+    got = dist.sample()
+    torch.testing.assert_close(got, expected, rtol=0, atol=0)
+    assert not torch.equal(got, dist.sample())  # a fresh draw each call
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA only")
+def test_the_rollout_graph_captures_the_actors_random_draws(tmp_path):
+    """On CUDA with the actor's own sampling: the capture succeeds, and each replay stores fresh actions whose
+    standardised residuals from the distribution's mean are N(0, 1)."""
+    runner = _runner(tmp_path, "graph", "cuda:0")
+    log = _log(runner)
+    rollout = Rollout(runner.env, runner.alg, log, runner.cfg["num_steps_per_env"], graph=True)
+    obs, actions = runner.env.get_observations(), []
+    for _ in range(4):  # warm-up, capture, two replays
+        with torch.inference_mode():
+            log.begin()
+            obs = rollout.collect(obs)
+            torch.cuda.synchronize()
+            st = runner.alg.storage
+            actions.append(st.actions.clone())
+            mu, sigma = st.distribution_params
+            z = (st.actions - mu) / sigma
+        assert torch.isfinite(z).all()
+        assert abs(float(z.mean())) < 0.1 and abs(float(z.std()) - 1.0) < 0.1
+        runner.alg.storage.clear()
+    assert not torch.equal(actions[2], actions[3])
