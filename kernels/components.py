@@ -97,6 +97,74 @@ def nearest_blob(blobs: wp.array2d[wp.vec4], env: int, count: int, ref: wp.vec4,
     return best
 
 
+@wp.func
+def choose_blob(
+    env: int,
+    count: int,
+    extra: int,
+    rule: int,
+    fresh: int,
+    min_visible_px: int,
+    merge_ratio: float,
+    merge_hold_frames: int,
+    depth_gate: float,
+    intrinsics: wp.array[wp.vec4],
+    cam_xform_w: wp.array[wp.transform],
+    body_q: wp.array[wp.transform],
+    bodies_per_world: int,
+    target_body: int,
+    blobs: wp.array2d[wp.vec4],
+    track: wp.array[wp.vec4],
+    track_held: wp.array[wp.int32],
+    moments: wp.array[wp.vec4],
+    blob_count: wp.array[wp.int32],
+):
+    """The selection rule over an image's first `count` components (`extra` more were not kept): the chosen one's
+    moments, the track's update and the image's component count (module doc)."""
+    before = blob_count[env]  # the previous frame's
+    blob_count[env] = count + extra
+    if rule != 2:  # largest
+        moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        if count > 0:
+            moments[env] = blobs[env, largest_blob(blobs, env, count)]
+        return
+    # nearest: the reference (x, y, z) and its pixel count (0: unknown); z 0: no reference
+    k0 = intrinsics[env]
+    ref = track[env]
+    held = track_held[env]
+    if fresh != 0:
+        t = project_target_centre(cam_xform_w[env],
+                                  wp.transform_get_translation(body_q[env * bodies_per_world + target_body]), k0)
+        ref = wp.vec4(t[0], t[1], wp.max(t[2], 0.0), 0.0)  # the designated target (none behind the camera)
+        held = 0
+        track[env] = ref
+        track_held[env] = 0
+    moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if count == 0:
+        return
+    best = int(0)
+    if ref[2] > 0.0:
+        best = nearest_blob(blobs, env, count, wp.vec4(ref[0], ref[1], ref[2], k0[0]), depth_gate)
+        if best < 0:  # nothing at the reference's depth: the target is not seen
+            return
+    else:
+        best = largest_blob(blobs, env, count)
+    b = blobs[env, best]
+    if b[0] < float(min_visible_px):  # too small to be seen (the cue says so): the reference stays
+        moments[env] = b
+        return
+    n = count + extra
+    zb = b[3] / b[0]
+    expected = ref[3] * (ref[2] / zb) * (ref[2] / zb)  # the reference's pixels at this depth
+    if (ref[3] > 0.0 and b[0] > merge_ratio * expected and held < merge_hold_frames
+            and (n < before or (held > 0 and n <= before))):  # two became one, and have not split since
+        track_held[env] = held + 1  # merged with a neighbour: the reference stays, the target is not seen
+        return
+    moments[env] = b
+    track[env] = wp.vec4(b[1] / b[0], b[2] / b[0], zb, b[0])
+    track_held[env] = 0
+
+
 @wp.kernel
 def select_target_blob(
     color: wp.array3d[wp.uint32],
@@ -198,48 +266,8 @@ def select_target_blob(
             k = -code - 2
             if k < MAX_BLOBS:
                 blobs[env, k] = blobs[env, k] + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
-    before = blob_count[env]  # the previous frame's
-    blob_count[env] = count + extra
-    if rule != 2:  # largest
-        moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
-        if count > 0:
-            moments[env] = blobs[env, largest_blob(blobs, env, count)]
-        return
-    # nearest: the reference (x, y, z) and its pixel count (0: unknown); z 0: no reference
-    k0 = intrinsics[env]
-    ref = track[env]
-    held = track_held[env]
-    if fresh != 0:
-        t = project_target_centre(cam_xform_w[env],
-                                  wp.transform_get_translation(body_q[env * bodies_per_world + target_body]), k0)
-        ref = wp.vec4(t[0], t[1], wp.max(t[2], 0.0), 0.0)  # the designated target (none behind the camera)
-        held = 0
-        track[env] = ref
-        track_held[env] = 0
-    moments[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    if count == 0:
-        return
-    best = int(0)
-    if ref[2] > 0.0:
-        best = nearest_blob(blobs, env, count, wp.vec4(ref[0], ref[1], ref[2], k0[0]), depth_gate)
-        if best < 0:  # nothing at the reference's depth: the target is not seen
-            return
-    else:
-        best = largest_blob(blobs, env, count)
-    b = blobs[env, best]
-    if b[0] < float(min_visible_px):  # too small to be seen (the cue says so): the reference stays
-        moments[env] = b
-        return
-    n = count + extra
-    zb = b[3] / b[0]
-    expected = ref[3] * (ref[2] / zb) * (ref[2] / zb)  # the reference's pixels at this depth
-    if (ref[3] > 0.0 and b[0] > merge_ratio * expected and held < merge_hold_frames
-            and (n < before or (held > 0 and n <= before))):  # two became one, and have not split since
-        track_held[env] = held + 1  # merged with a neighbour: the reference stays, the target is not seen
-        return
-    moments[env] = b
-    track[env] = wp.vec4(b[1] / b[0], b[2] / b[0], zb, b[0])
-    track_held[env] = 0
+    choose_blob(env, count, extra, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
+                cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
 
 
 def depth_step(pcfg) -> float:

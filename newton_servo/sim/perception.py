@@ -20,7 +20,8 @@ import warp as wp
 from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
+from newton_servo.kernels.blob_rows import launch_select_blob
+from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.kernels.cues import (
     launch_finalize_cues,
     launch_mark_cues_on_target,
@@ -76,10 +77,12 @@ class Perception(ABC):
         self.no_mask = wp.empty(0, dtype=wp.int32, device=device)
         self.full_frame = False
         """Draw every pixel at each step (a policy that sees the image needs them), not only the target's region."""
-        self.labels = self.blobs = self.blob_count = self.track = self.track_held = None
+        self.labels = self.blobs = self.blob_rows = self.blob_count = self.track = self.track_held = None
         if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
             self.labels = wp.zeros((num_envs, self.height * self.width), dtype=wp.int32, device=device)
             self.blobs = wp.zeros((num_envs, MAX_BLOBS), dtype=wp.vec4, device=device)
+            self.blob_rows = wp.zeros((num_envs, self.height + 1), dtype=wp.int32, device=device)
+            """(N, H + 1) the row kernels' numbering (`newton_servo.kernels.blob_rows`, on a GPU)."""
             self.blob_count = wp.zeros(num_envs, dtype=wp.int32, device=device)
             """(N,) the mask's 8-connected components in each image (those past MAX_BLOBS included)."""
             self.track = wp.zeros(num_envs, dtype=wp.vec4, device=device)
@@ -148,10 +151,9 @@ class Perception(ABC):
                 self.cue, self.pixel_count,
             )
         else:
-            launch_select_target_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg,
-                                      self.cfg, fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
-                                      self.labels, self.blobs, self.track, self.track_held, self.moments,
-                                      self.blob_count)
+            launch_select_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg, self.cfg,
+                               fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels,
+                               self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count)
             launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
                                  self.pixel_count)
         launch_mark_cues_on_target(self.cue, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,

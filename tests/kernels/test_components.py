@@ -1,6 +1,6 @@
-"""The mask's 8-connected components on the device (`newton_servo.kernels.components`) against
-`scipy.ndimage.label`, the selection rules, and a decoy crossing in the environment: `merged` loses the target,
-`nearest` keeps it."""
+"""The mask's 8-connected components on the device (`newton_servo.kernels.components`, one thread per environment,
+and `newton_servo.kernels.blob_rows`, by rows) against `scipy.ndimage.label`, the two paths against each other bit for
+bit, the selection rules, and a decoy crossing in the environment: `merged` loses the target, `nearest` keeps it."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import warp as wp
 from scipy import ndimage
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
+from newton_servo.kernels.blob_rows import launch_select_blob
+from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.sim.model import pack_rgb
 
 RED = pack_rgb((1.0, 0.0, 0.0))
@@ -28,11 +29,13 @@ def _targets(n, target_px=None, z=2.0, k=(20.0, 20.0, W / 2, H / 2)):
 
 
 class Tracker:
-    """`select_target_blob` over a sequence of frames of n environments, its state kept between them."""
+    """The blob rule over a sequence of frames of n environments, its state kept between them; `by_rows`: the row
+    kernels (a GPU's) instead of one thread per environment (a CPU's)."""
 
-    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), **pcfg):
-        self.n, self.k, self.cfg = n, k, PerceptionConfig(blob=rule, **pcfg)
+    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), by_rows=False, **pcfg):
+        self.n, self.k, self.cfg, self.by_rows = n, k, PerceptionConfig(blob=rule, **pcfg), by_rows
         self.labels = wp.zeros((n, H * W), dtype=wp.int32)
+        self.rows = wp.zeros((n, H + 1), dtype=wp.int32)
         self.blobs = wp.zeros((n, MAX_BLOBS), dtype=wp.vec4)
         self.track = wp.zeros(n, dtype=wp.vec4)
         self.held = wp.zeros(n, dtype=wp.int32)
@@ -44,17 +47,17 @@ class Tracker:
         color = np.where(mask, RED, 0).astype(np.uint32)
         roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32) if roi is None else roi
         cam, body_q = _targets(n, target_px, target_z, self.k)
-        launch_select_target_blob(wp.array(color, dtype=wp.uint32), wp.array(depth, dtype=wp.float32),
-                                  wp.array(roi, dtype=wp.vec4i), wp.empty(0, dtype=wp.int32),
-                                  wp.array(np.tile(np.array(self.k, np.float32), (n, 1)), dtype=wp.vec4), 0.0,
-                                  self.cfg, fresh, cam, body_q, 1, 0, self.labels, self.blobs, self.track, self.held,
-                                  self.moments, self.count)
+        launch_select_blob(wp.array(color, dtype=wp.uint32), wp.array(depth, dtype=wp.float32),
+                           wp.array(roi, dtype=wp.vec4i), wp.empty(0, dtype=wp.int32),
+                           wp.array(np.tile(np.array(self.k, np.float32), (n, 1)), dtype=wp.vec4), 0.0, self.cfg, fresh,
+                           cam, body_q, 1, 0, self.labels, self.blobs, self.rows, self.track, self.held, self.moments,
+                           self.count, by_rows=self.by_rows)
         return {"moments": self.moments.numpy(), "count": self.count.numpy(), "blobs": self.blobs.numpy(),
                 "track": self.track.numpy()}
 
 
-def _run(mask, depth, roi, rule, **pcfg):
-    return Tracker(mask.shape[0], rule, **pcfg)(mask, depth, roi)
+def _run(mask, depth, roi, rule, by_rows=False, **pcfg):
+    return Tracker(mask.shape[0], rule, by_rows=by_rows, **pcfg)(mask, depth, roi)
 
 
 def _components(mask, depth, step=None):
@@ -85,9 +88,10 @@ def _components(mask, depth, step=None):
     return [m for _, m in sorted(comps, key=lambda t: t[0])]
 
 
+@pytest.mark.parametrize("by_rows", [False, True], ids=["per-env", "by-rows"])
 @pytest.mark.parametrize("kind,density,step", [("random", 0.15, None), ("random", 0.35, None), ("random", 0.55, None),
                                                ("grid", 0.8, None), ("random", 0.55, 0.3), ("random", 0.8, 0.3)])
-def test_components_match_scipy_label_with_8_connectivity(kind, density, step):
+def test_components_match_scipy_label_with_8_connectivity(kind, density, step, by_rows):
     """Without a depth step, scipy's 8-connected labels; with one, a search that joins only neighbours whose depths
     are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part)."""
     rng = np.random.default_rng(int(density * 100))
@@ -102,7 +106,7 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step):
         depth = (1.0 + 0.25 * rng.integers(0, 3, (n, H, W)) + rng.uniform(-0.02, 0.02, (n, H, W))).astype(np.float32)
     roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32)
     roi[n // 2:] = [3, 2, 12, 9]  # the second half: a ROI inside the frame (nothing outside it counts)
-    got = _run(mask, depth, roi, "largest", blob_depth_step_m=step)
+    got = _run(mask, depth, roi, "largest", by_rows, blob_depth_step_m=step)
     for e in range(n):
         x0, y0, x1, y1 = roi[e]
         sub = np.zeros_like(mask[e])
@@ -117,6 +121,51 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step):
         else:
             assert not got["moments"][e].any()
     assert got["count"].max() > MAX_BLOBS or kind != "grid"  # the grid overflows the kept components
+
+
+def test_the_row_kernels_give_the_per_environment_kernels_results_bit_for_bit():
+    """Both paths over 30 frames of 48 environments, nearest, with ROIs, depth steps and blobs that move, merge and
+    part (random squares at two depths on sparse noise): the same moments, components, counts and tracks, exactly."""
+    rng = np.random.default_rng(7)
+    n = 48
+    trackers = [Tracker(n, "nearest", by_rows=b, blob_depth_step_m=0.3) for b in (False, True)]
+    for frame in range(30):
+        mask = rng.random((n, H, W)) < 0.04
+        depth = np.full((n, H, W), 3.0, np.float32) + rng.uniform(-0.05, 0.05, (n, H, W)).astype(np.float32)
+        for _ in range(3):
+            j, i, a = rng.integers(0, H - 3), rng.integers(0, W - 3), rng.integers(2, 5)
+            mask[:, j:j + a, i:i + a] = True
+            depth[:, j:j + a, i:i + a] = rng.choice([2.0, 3.0])
+        roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32)
+        roi[::3] = [2, 1, 13, 10]
+        got = [t(mask, depth, roi, fresh=frame == 0, target_px=(8.5, 6.5), target_z=3.0) for t in trackers]
+        for key in ("moments", "count", "blobs", "track"):
+            if key == "blobs":  # only the kept components are defined
+                for e in range(n):
+                    c = min(int(got[0]["count"][e]), MAX_BLOBS)
+                    np.testing.assert_array_equal(got[1][key][e, :c], got[0][key][e, :c], err_msg=f"{key} {frame}")
+            else:
+                np.testing.assert_array_equal(got[1][key], got[0][key], err_msg=f"{key} {frame}")
+        assert got[0]["count"].max() > 1
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="CUDA only")
+def test_the_row_kernels_on_a_gpu_give_the_cpus_components():
+    """On CUDA (the row kernels, the default there) against the CPU's per-environment kernel: the same counts,
+    components and tracks, the moments equal up to the order of their atomic sums."""
+    rng = np.random.default_rng(11)
+    n = 256
+    mask = rng.random((n, H, W)) < 0.45
+    depth = (1.0 + 0.25 * rng.integers(0, 3, (n, H, W))).astype(np.float32)
+    got = {}
+    for dev in ("cpu", "cuda:0"):
+        with wp.ScopedDevice(dev):
+            got[dev] = Tracker(n, "largest", by_rows=None, blob_depth_step_m=0.3)(mask, depth)
+    np.testing.assert_array_equal(got["cuda:0"]["count"], got["cpu"]["count"])
+    for e in range(n):
+        c = min(int(got["cpu"]["count"][e]), MAX_BLOBS)
+        np.testing.assert_allclose(got["cuda:0"]["blobs"][e, :c], got["cpu"]["blobs"][e, :c], rtol=1e-6)
+    np.testing.assert_allclose(got["cuda:0"]["moments"], got["cpu"]["moments"], rtol=1e-6)
 
 
 def _squares(n, *squares):
