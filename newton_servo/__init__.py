@@ -16,8 +16,13 @@ if (_root / "kernels" / "__init__.py").is_file() and str(_root) not in __path__:
 
 
 def _register() -> None:
-    """`gymnasium.make("NewtonServo-v0")` / `make_vec(...)` (newton_servo.sim.gym_env; nothing heavy imported now)."""
-    import gymnasium  # noqa: PLC0415
+    """`gymnasium.make("NewtonServo-v0")` / `make_vec(...)` (newton_servo.sim.gym_env; nothing heavy imported now).
+    Gymnasium is a dependency of the install; a bare checkout on PYTHONPATH without it (a GPU machine's staged
+    packages, say) runs everything but the Gymnasium entry points."""
+    try:
+        import gymnasium  # noqa: PLC0415
+    except ImportError:
+        return
 
     if "NewtonServo-v0" not in gymnasium.registry:
         gymnasium.register(id="NewtonServo-v0", entry_point="newton_servo.sim.gym_env:make_env",

@@ -68,3 +68,13 @@ def test_every_subpackage_is_installed(repo_root):
     an install that is not editable."""
     setup = tomllib.loads((pathlib.Path(repo_root) / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert set(setup["packages"]) == {"newton_servo", "newton_servo.kernels"} | {f"newton_servo.{p}" for p in SUBPACKAGES | BOTTOM}
+
+
+def test_the_package_imports_without_gymnasium():
+    """Gymnasium registers NewtonServo-v0 where it is installed; without it (a bare checkout on PYTHONPATH) the package
+    still imports, unregistered."""
+    code = ("import sys; sys.modules['gymnasium'] = None; import newton_servo, newton_servo.sim.env; "
+            "print('gymnasium' in sys.modules and sys.modules['gymnasium'] is None)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().endswith("True")
