@@ -48,21 +48,16 @@ def find_root(labels: wp.array2d[wp.int32], env: int, p: int) -> int:
 
 
 @wp.func
-def join(labels: wp.array2d[wp.int32], env: int, a: int, b: int):
-    """Union of the sets of pixels a and b: the larger root links to the smaller (roots stay first pixels)."""
-    ra = find_root(labels, env, a)
-    rb = find_root(labels, env, b)
-    if ra < rb:
-        labels[env, rb] = ra
-    elif rb < ra:
-        labels[env, ra] = rb
-
-
-@wp.func
-def near_in_mask(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, q: int, qj: int, qi: int,
-                 z: float, depth_step_m: float) -> bool:
-    """Whether the earlier pixel q (row qj, column qi) is in the mask and within `depth_step_m` of depth z."""
-    return labels[env, q] >= 0 and wp.abs(depth[env, qj, qi] - z) <= depth_step_m
+def join_root(labels: wp.array2d[wp.int32], env: int, root: int, q: int) -> int:
+    """Union of the set whose root is `root` with pixel q's: the larger root links to the smaller (roots stay first
+    pixels); the union's root."""
+    rq = find_root(labels, env, q)
+    if rq < root:
+        labels[env, root] = rq
+        return rq
+    if root < rq:
+        labels[env, rq] = root
+    return root
 
 
 @wp.func
@@ -208,64 +203,98 @@ def select_target_blob(
     # pass 1: union-find over the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours
     # before it in raster order) whose depth is within `depth_step_m` of its own. Two of them near each other are
     # already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
-    # W where NW is near W.
+    # W where NW is near W. Whether each neighbour is a mask pixel, and its depth, slide along the row in registers
+    # (the row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above once.
     last = wp.uint32(0)
     last_match = bool(False)  # colour 0 (nothing drawn) never matches
     for j in range(box[1], box[3] + 1):
+        up = j > box[1]
+        m_nw = bool(False)
+        z_nw = float(0.0)
+        m_n = bool(False)
+        z_n = float(0.0)
+        if up and box[0] <= box[2]:
+            m_n = labels[env, (j - 1) * width + box[0]] >= 0
+            z_n = depth[env, j - 1, box[0]]
+        m_w = bool(False)
+        z_w = float(0.0)
         for i in range(box[0], box[2] + 1):
             p = j * width + i
+            m_ne = bool(False)
+            z_ne = float(0.0)
+            if up and i < box[2]:
+                m_ne = labels[env, p - width + 1] >= 0
+                z_ne = depth[env, j - 1, i + 1]
             c = color[env, j, i]
             if c != last:  # neighbouring pixels mostly share a colour: test each new one once
                 last = c
                 last_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
             if not last_match:
                 labels[env, p] = -1
-                continue
-            labels[env, p] = p
-            z = depth[env, j, i]
-            up = j > box[1]
-            left = i > box[0]
-            # N, W: whether each is a near mask pixel (then joined, unless already one set with one joined)
-            n_near = up and near_in_mask(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
-            zn = float(0.0)
-            if n_near:
-                zn = depth[env, j - 1, i]
-                join(labels, env, p, p - width)
-            w_near = left and near_in_mask(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
-            zw = float(0.0)
-            if w_near:
-                zw = depth[env, j, i - 1]
-                if not (n_near and wp.abs(zw - zn) <= depth_step_m):
-                    join(labels, env, p, p - 1)
-            if up and left and near_in_mask(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m):
-                znw = depth[env, j - 1, i - 1]
-                if not ((n_near and wp.abs(znw - zn) <= depth_step_m) or (w_near and wp.abs(znw - zw) <= depth_step_m)):
-                    join(labels, env, p, p - width - 1)
-            if up and i < box[2] and near_in_mask(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
-                if not (n_near and wp.abs(depth[env, j - 1, i + 1] - zn) <= depth_step_m):
-                    join(labels, env, p, p - width + 1)
-    # pass 2: number the components by their first pixel, sum each one's moments
+                m_w = False
+            else:
+                labels[env, p] = p
+                root = p  # p's root, kept as the joins below move it
+                z = depth[env, j, i]
+                n_near = m_n and wp.abs(z_n - z) <= depth_step_m
+                if n_near:
+                    root = join_root(labels, env, root, p - width)
+                w_near = m_w and wp.abs(z_w - z) <= depth_step_m
+                if w_near and not (n_near and wp.abs(z_w - z_n) <= depth_step_m):
+                    root = join_root(labels, env, root, p - 1)
+                if m_nw and wp.abs(z_nw - z) <= depth_step_m:
+                    if not ((n_near and wp.abs(z_nw - z_n) <= depth_step_m)
+                            or (w_near and wp.abs(z_nw - z_w) <= depth_step_m)):
+                        root = join_root(labels, env, root, p - width - 1)
+                if m_ne and wp.abs(z_ne - z) <= depth_step_m:
+                    if not (n_near and wp.abs(z_ne - z_n) <= depth_step_m):
+                        root = join_root(labels, env, root, p - width + 1)
+                m_w = True
+                z_w = z
+            m_nw = m_n
+            z_nw = z_n
+            m_n = m_ne
+            z_n = z_ne
+    # pass 2: number the components by their first pixel, sum each one's moments. A mask pixel whose label equals
+    # the last one's (a run pointing at one pixel) is of the same component; the sums of the component being added
+    # to are held in `acc` and written back when another comes: the same additions in the same order as adding
+    # each pixel into `blobs` itself
     count = int(0)
     extra = int(0)
+    raw_before = int(-1)
+    k = int(-1)
+    k_acc = int(-1)
+    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
     for j in range(box[1], box[3] + 1):
         for i in range(box[0], box[2] + 1):
             p = j * width + i
-            if labels[env, p] == -1:
+            raw = labels[env, p]
+            if raw == -1:
                 continue
-            q = find_root(labels, env, p)
-            code = labels[env, q]
-            if code == q:  # p is its component's first pixel: a new component
-                if count < MAX_BLOBS:
-                    code = -(count + 2)
-                    blobs[env, count] = wp.vec4(0.0, 0.0, 0.0, 0.0)
-                    count += 1
-                else:
-                    code = -(MAX_BLOBS + 2)
-                    extra += 1
-            labels[env, p] = code
-            k = -code - 2
+            if raw != raw_before:
+                raw_before = raw
+                q = find_root(labels, env, p)
+                code = labels[env, q]
+                if code == q:  # p is its component's first pixel: a new component
+                    if count < MAX_BLOBS:
+                        code = -(count + 2)
+                        blobs[env, count] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+                        count += 1
+                    else:
+                        code = -(MAX_BLOBS + 2)
+                        extra += 1
+                k = -code - 2
+            labels[env, p] = -(k + 2)
+            if k != k_acc:
+                if k_acc >= 0 and k_acc < MAX_BLOBS:
+                    blobs[env, k_acc] = acc
+                k_acc = k
+                if k < MAX_BLOBS:
+                    acc = blobs[env, k]
             if k < MAX_BLOBS:
-                blobs[env, k] = blobs[env, k] + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
+                acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
+    if k_acc >= 0 and k_acc < MAX_BLOBS:
+        blobs[env, k_acc] = acc
     choose_blob(env, count, extra, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
                 cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
 
