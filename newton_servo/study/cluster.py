@@ -25,6 +25,7 @@ import io
 import os
 import pathlib
 import queue
+import shutil
 import socket
 import sys
 import tempfile
@@ -48,6 +49,32 @@ SKIP = (".lock",)
 def sent(path: pathlib.Path) -> bool:
     """Whether a task's file travels to the driver or a driver's to a task: not `SKIP`, not a half-written `.tmp`."""
     return path.name not in SKIP and not path.name.endswith(".tmp")
+
+
+TASK_PREFIX = "newton-servo-ray-"  # a node task's temporary folder: <TASK_PREFIX><host>.<pid>-<random>
+
+
+def task_folder() -> tempfile.TemporaryDirectory:
+    """A temporary folder for one task on this node, named for its host and process. This host's folders of
+    processes that are gone are removed first: a worker killed with SIGKILL never cleans up its own."""
+    mine = f"{TASK_PREFIX}{socket.gethostname()}."
+    for old in pathlib.Path(tempfile.gettempdir()).glob(f"{mine}*"):
+        pid = old.name[len(mine):].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    return tempfile.TemporaryDirectory(prefix=f"{mine}{os.getpid()}-")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 _CONNECTING = threading.Lock()
 
 
@@ -224,7 +251,7 @@ def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool,
     torch.set_num_threads(max(1, threads))
     cfg = from_dict(TrainConfig, cfg_dict)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, device=task_device(cfg.env.device)))
-    with tempfile.TemporaryDirectory(prefix="newton-servo-ray-") as tmp:
+    with task_folder() as tmp:
         path = pathlib.Path(tmp) / name
         unpack(path, files)
         watch, out, messages = FolderWatch(path), io.StringIO(), queue.Queue()
@@ -269,7 +296,7 @@ def train_task(cfg_dict: dict, name: str, files: dict[str, bytes], resume: bool,
 def eval_task(fn, cfg, args: tuple, files: dict[str, bytes], revision: dict) -> dict:
     """One evaluation (a Ray task): `files` written under a temporary folder, then `fn(on_node(cfg, folder), *args)`."""
     check_code(revision)
-    with tempfile.TemporaryDirectory(prefix="newton-servo-ray-") as tmp:
+    with task_folder() as tmp:
         unpack(pathlib.Path(tmp), files)
         return fn(on_node(cfg, tmp), *args)
 

@@ -5,16 +5,28 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
 import pytest
 
 from newton_servo.runio import RunError, list_checkpoints, read_curves
-from newton_servo.study.cluster import FolderWatch, RayConfig, check_code, pack, ray_module, unpack
+from newton_servo.study.cluster import (
+    TASK_PREFIX,
+    FolderWatch,
+    RayConfig,
+    check_code,
+    pack,
+    ray_module,
+    task_folder,
+    unpack,
+)
 
 SWEEP = ["--budgets", "768", "1536", "--seeds", "2", "--num-envs", "32", "--episodes", "4", "--device", "cpu"]
 
@@ -179,3 +191,25 @@ def test_the_studies_refuse_bad_ray_settings_in_one_line(cli, bad, tmp_path, cap
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--ray-" in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_task_folder_clears_those_of_processes_that_are_gone(tmp_path, monkeypatch):
+    """A worker killed with SIGKILL leaves its task folder: the next task on the node removes it, and leaves a live
+    process's folder, another host's and anything else alone."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    gone = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout)
+    host = socket.gethostname()
+    stale = tmp_path / f"{TASK_PREFIX}{host}.{gone}-abc"
+    stale.mkdir()
+    (stale / "model_50.pt").write_bytes(b"x")
+    live = tmp_path / f"{TASK_PREFIX}{host}.{os.getpid()}-def"
+    other_host = tmp_path / f"{TASK_PREFIX}elsewhere.{gone}-ghi"  # another host's process: not this host's to judge
+    other = tmp_path / "someone-else"
+    for d in (live, other_host, other):
+        d.mkdir()
+    with task_folder() as tmp:
+        folder = pathlib.Path(tmp)
+        assert folder.parent == tmp_path and folder.name.startswith(f"{TASK_PREFIX}{host}.{os.getpid()}-")
+        assert not stale.exists() and live.exists() and other_host.exists() and other.exists()
+    assert not folder.exists()
