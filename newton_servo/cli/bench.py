@@ -43,6 +43,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--cpu-graph", choices=["on", "off", "both"], default="on",
                    help="on a CPU: each step as Warp's CPU graph (on, the default), its kernels launched one by one "
                         "(off), or a row of each side by side (both); with --train too")
+    p.add_argument("--kernels", action="store_true",
+                   help="on CUDA: each Warp kernel's device time per rasterised step at --counts environments "
+                        "(the step launched kernel by kernel, beside the graphed step) instead")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
@@ -54,6 +57,8 @@ def main(argv: list[str]) -> int:
         return _train(args, device, machine)
     if args.sb3:
         return _sb3(args, machine_name("cpu"))
+    if args.kernels:
+        return _kernels(args, device, machine)
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
@@ -96,6 +101,23 @@ def _train(args, device: str, machine: str) -> int:
         from newton_servo.tools.train_bench import profile_update  # noqa: PLC0415
 
         print(f"\nmachine: {machine}\n" + profile_update(device, rows[0]["num_envs"]))
+    return 0
+
+
+def _kernels(args, device: str, machine: str) -> int:
+    from newton_servo.tools.kernel_times import format_kernel_times, time_kernels  # noqa: PLC0415 (defers newton)
+
+    if not device.startswith("cuda"):
+        raise SystemExit(f"bench.py: --kernels needs a CUDA device (got {device})")
+    results = []
+    for n in args.counts or (4096, 262144):
+        for blob in args.blob:
+            print(f"[newton-servo] kernel times at {n:,} envs, blob {blob} on {device}", flush=True)
+            results.append(time_kernels(n, device, blob=blob, realism=args.realism[0]))
+            print(format_kernel_times(results[-1], machine) + "\n", flush=True)
+    if args.json:
+        atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
+                                      "results": results})
     return 0
 
 

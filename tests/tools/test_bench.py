@@ -78,3 +78,42 @@ def test_profile_update_times_one_update_and_lists_its_operators():
     head, table = text.split("\n", 1)
     assert "mini-batches of 96" in head and float(head.rsplit(": ", 1)[1].split(" ms")[0]) > 0  # 24 x 16 / 4
     assert "aten::" in table and "Self CPU" in table  # an operator table of the update's work
+
+
+def test_kernel_times_sum_each_kernel_per_step_without_its_module_hash():
+    import warp as wp
+
+    from newton_servo.tools.kernel_times import aggregate, kernel_name
+
+    class R:  # a Warp TimingResult's fields
+        def __init__(self, name, elapsed, filter=wp.TIMING_KERNEL):
+            self.name, self.elapsed, self.filter = name, elapsed, filter
+
+    assert kernel_name("forward kernel rasterize_rows_1a2b3c4d") == "rasterize_rows"
+    assert kernel_name("memset device") == "memset device"
+    results = [R("forward kernel a_0123abcd", 1.0), R("forward kernel b_89abcdef", 0.5),
+               R("forward kernel a_0123abcd", 3.0), R("memset device", 0.5, wp.TIMING_MEMSET)]
+    rows = aggregate(results, steps=2)
+    assert [r["kernel"] for r in rows] == ["a", "b", "memset device"]  # the largest first
+    assert rows[0]["launches_per_step"] == 1 and rows[0]["ms_per_step"] == 2.0
+    assert abs(sum(r["share"] for r in rows) - 1.0) < 1e-12 and abs(rows[0]["share"] - 4.0 / 5.0) < 1e-12
+
+
+def test_kernel_times_refuse_a_cpu_in_one_line(repo_root):
+    r = subprocess.run([sys.executable, "scripts/bench.py", "--device", "cpu", "--kernels"], cwd=repo_root,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "CUDA" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_kernel_times_on_a_gpu_name_the_rasteriser():
+    import pytest
+    import warp as wp
+
+    if not wp.is_cuda_available():
+        pytest.skip("CUDA only")
+    from newton_servo.tools.kernel_times import time_kernels
+
+    res = time_kernels(64, "cuda:0", steps=3)
+    names = {r["kernel"] for r in res["kernels"]}
+    assert any("rasterize_rows" in k for k in names) and any("project_primitives" in k for k in names)
+    assert res["eager_sum_ms"] > 0 and res["graphed_step_ms"] > 0
