@@ -117,7 +117,10 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     critic = Critic(OBS_FULL_DIM, tuple(a.critic_hidden_dims), a.critic_learning_rate, cfg.seed) \
         if cfg.algorithm == "shac" else None
     discount = a.gamma ** a.horizon
-    rollout.start(cfg.seed)
+    warm_s = rollout.warm_up(cfg.seed)  # (the kernels compiled and loaded outside the clock; ends in start(seed))
+    if not quiet:
+        print(f"[newton-servo] {cfg.algorithm}: kernels compiled and loaded, one window run, in {warm_s:.1f} s "
+              "(not counted in the training time)", flush=True)
     total, history, t0 = cfg.total_iterations, [], time.time()
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")

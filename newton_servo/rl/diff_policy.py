@@ -11,6 +11,8 @@ environment's reset does.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 import warp as wp
@@ -62,6 +64,22 @@ class PolicyRollout(DiffRollout):
         self.reset(seed)
         self.smoothed[0].zero_()
         self.episode_length[:] = 0
+
+    def warm_up(self, seed: int) -> float:
+        """Compile and load every kernel of a window, forward, backward and `advance`, with the current parameters, and
+        then `start(seed)`: what follows is what would have followed `start(seed)` alone (tested), so a training time
+        limit counts training, not compilation. Returns the seconds it took."""
+        t0 = time.perf_counter()
+        self.start(seed)
+        tape = self.record()
+        tape.backward(loss=self.loss)
+        tape.zero()
+        self.advance()
+        self.start(seed)
+        for a in self.mlp.parameter_arrays():
+            a.grad.zero_()
+        wp.synchronize_device(self.env_cfg.device)
+        return time.perf_counter() - t0
 
     def begin(self) -> None:
         """A window starts where the last one ended (`advance`): nothing to clear."""

@@ -252,3 +252,39 @@ def test_the_critic_is_not_poisoned_by_a_diverged_return():
     assert np.isfinite(critic.fit(obs, height, targets, 4))
     assert all(torch.isfinite(p).all() for p in critic.net.parameters())
     assert np.isnan(critic.fit(obs[:2], height[:2], np.full(2, np.nan), 4))  # nothing to fit
+
+
+@pytest.mark.parametrize("realism", ["ideal", "crazyflie"])
+def test_a_warm_up_window_leaves_the_run_as_it_would_have_been(realism):
+    """`warm_up(seed)` (a window forward, backward and advanced, to compile the kernels outside the training clock)
+    ends where `start(seed)` begins: the next two windows' terms and gradients are the same, bit for bit, with the
+    crazyflie preset's latency rings, camera rate, noise and randomised vehicles too."""
+    from newton_servo.config import replace
+    from newton_servo.config.presets import with_realism
+
+    params = actor_parameters(initial_actor(TrainConfig()))
+
+    def windows(warm: bool):  # episodes of one window: every environment is re-drawn at each window's end
+        cfg = with_realism(EnvConfig(num_envs=6), realism)
+        cfg = replace(cfg, **{"sim.episode_length_s": 6 * cfg.sim.policy_dt_s})
+        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=6, horizon=6), (64, 64), "elu")
+        rollout.set_parameters(params)
+        if warm:
+            rollout.warm_up(5)
+        else:
+            rollout.start(5)
+        out = []
+        for _ in range(2):
+            tape = rollout.record()
+            tape.backward(loss=rollout.loss)
+            out.append((rollout.terms.numpy().copy(), rollout.parameter_grads()))
+            tape.zero()
+            assert rollout.advance().all()
+        return out
+
+    fresh, warmed = windows(False), windows(True)
+    for (terms_a, grads_a), (terms_b, grads_b) in zip(fresh, warmed, strict=True):
+        np.testing.assert_array_equal(terms_a, terms_b)
+        for a, b in zip(grads_a, grads_b, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert any(np.abs(g).max() > 0 for g in fresh[1][1])
