@@ -13,6 +13,19 @@ wp.config.log_level = wp.LOG_WARNING
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
 
 
+def _share_the_cores() -> None:
+    """Under pytest-xdist, each worker (and the processes it starts) gets its share of the cores for torch's and
+    MKL's threads: two workers of torch's default (every core each) on two cores oversubscribe them, and the training
+    tests then ran 2-4x slower. Where the caller set OMP_NUM_THREADS, that stands."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1 and "OMP_NUM_THREADS" not in os.environ:
+        threads = str(max(1, (os.cpu_count() or 1) // workers))
+        os.environ.update(OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
+
+
+_share_the_cores()
+
+
 def _devices() -> list[str]:
     wp.init()
     return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
