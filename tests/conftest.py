@@ -86,3 +86,10 @@ def random_in_frame_targets(rng, n, margin_px=3.0, depths=(1.2, 5.0)):
         if margin_px + r_px < c_px[0] < 64 - margin_px - r_px and margin_px + r_px < c_px[1] < 48 - margin_px - r_px:
             out.append(rel)
     return np.array(out)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests marked `slow` (a minute or more on the 2-core CPU) first, in their files' order, so that pytest-xdist
+    hands them out at the start and the two workers end together, not one running the longest test alone at the
+    end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

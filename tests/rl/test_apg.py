@@ -156,6 +156,7 @@ def test_apg_refuses_what_its_model_does_not_hold(tmp_path):
         train_apg(apply_overrides(TrainConfig(), {"algorithm": "apg", "env.obs": "memory"}), tmp_path / "run")
 
 
+@pytest.mark.slow
 def test_a_one_minute_apg_run_raises_the_rasterised_evaluation_reward(tmp_path):
     """Issue 29's check: APG for at most 60 s of the 2-core CPU (these 100 iterations of 64 environments x 64 steps,
     409,600 env-steps, take about 20 s there) raises the policy's hard-static reward in the rasterised environment by

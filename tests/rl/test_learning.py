@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from newton_servo.config import EnvConfig, apply_overrides
@@ -34,6 +35,7 @@ class Random:
         return torch.rand(self.n, 4, generator=self.g) * 2 - 1
 
 
+@pytest.mark.slow
 def test_short_training_beats_random_and_hover(tmp_path):
     from newton_servo.control.agents import PolicyAgent
 

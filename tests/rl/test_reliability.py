@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
 
 
@@ -44,6 +45,7 @@ def test_sigkill_mid_training_then_resume(tmp_path, repo_root):
     assert json.loads((run / "config.json").read_text())["train"]["iterations"] == 40
 
 
+@pytest.mark.slow
 def test_sigterm_stops_training_then_resume_on_another_device(tmp_path, repo_root):
     """SIGTERM: the run saves, exports no policy and exits 75; --resume --device goes on elsewhere to the end."""
     run = tmp_path / "run"
@@ -80,9 +82,9 @@ def test_a_run_is_trained_by_one_process_at_a_time(tmp_path):
     import pytest
 
     from newton_servo.config import apply_overrides
-    from newton_servo.runio import RunError
     from newton_servo.rl.train import train
     from newton_servo.rl.train_config import TrainConfig
+    from newton_servo.runio import RunError
 
     cfg = apply_overrides(TrainConfig(), {"env.num_envs": 16, "iterations": 1, "ppo.num_steps_per_env": 8})
     run = tmp_path / "run"

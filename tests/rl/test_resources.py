@@ -57,6 +57,7 @@ def test_the_refusal_is_one_line_and_exit_status_2(tmp_path, repo_root):
     assert len(r.stderr.strip().splitlines()) == 1 and "100,000,000" in r.stderr
 
 
+@pytest.mark.slow
 def test_the_estimate_covers_a_measured_run():
     """Two fresh processes train 256 and 4,096 environments: the estimated growth lies within a factor of two of
     the measured growth of peak host memory, and above the measured peak of the larger."""

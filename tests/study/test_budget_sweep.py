@@ -9,12 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from newton_servo.study.jobs import SweepConfig
-from newton_servo.study.stats import welch_less
-from newton_servo.study.sweep import CONVERGED_GAP_PCT, converged_budget
 from newton_servo.cli import run_main
 from newton_servo.cli.budget_sweep import budget, main
 from newton_servo.runio import RunError
+from newton_servo.study.jobs import SweepConfig
+from newton_servo.study.stats import welch_less
+from newton_servo.study.sweep import CONVERGED_GAP_PCT, converged_budget
 
 
 def test_the_smallest_converged_budget_follows_the_rule():
@@ -65,6 +65,7 @@ def test_bad_input_is_refused_and_nothing_is_written(argv, needle, tmp_path, cap
     assert code == 2 and needle in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.slow
 def test_sweep_end_to_end_skips_what_is_done_and_stops_in_parts(tmp_path, repo_root):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "scripts/budget_sweep.py", "--budgets", "768", "1536", "--seeds", "2", "--num-envs", "32",

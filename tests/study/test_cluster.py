@@ -40,6 +40,7 @@ def ray_cluster():
     ray.shutdown()
 
 
+@pytest.mark.slow
 def test_a_sweep_on_ray_writes_the_tables_of_one_without(tmp_path, repo_root, ray_cluster):
     from newton_servo.cli.budget_sweep import main  # noqa: PLC0415
 

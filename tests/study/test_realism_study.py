@@ -168,6 +168,7 @@ def test_the_report_answers_by_its_rules(tmp_path):
     assert all((tmp_path / f"sweep_{f}.png").read_bytes()[:4] == b"\x89PNG" for f in ("cue_latency", "wind"))
 
 
+@pytest.mark.slow
 def test_the_study_end_to_end_resumes_and_reports_from_its_files(tmp_path, repo_root):
     from newton_servo.config import file_sha256
     from newton_servo.control.agents import load_gains

@@ -35,6 +35,7 @@ def test_a_search_with_bad_settings_is_refused(changes, needle):
         RecipeConfig(**changes)
 
 
+@pytest.mark.slow
 def test_recipe_search_end_to_end_and_skip(tmp_path, repo_root):
     out = tmp_path / "recipe"
     cmd = [sys.executable, "scripts/recipe_search.py", "--candidates", "baseline", "random_start", "--search-seeds",

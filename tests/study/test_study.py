@@ -21,6 +21,7 @@ def classical(cfg: StudyConfig) -> list:
     return [job for job in eval_jobs(cfg) if job.method.classical]
 
 
+@pytest.mark.slow
 def test_reproduce_end_to_end_and_skip(tmp_path, repo_root):
     out = tmp_path / "results"
     cmd = [sys.executable, "scripts/reproduce.py", "--seeds", "2", "--budget", "768", "--num-envs", "32",
@@ -123,11 +124,11 @@ def test_a_study_written_into_results_does_not_make_the_code_dirty(tmp_path, mon
 
 
 def test_a_study_refuses_runs_and_evaluations_made_with_other_settings(tmp_path):
-    from newton_servo.runio import RunError, atomic_write_json
-    from newton_servo.study.driver import check_run_settings
+    from newton_servo.config import apply_overrides
     from newton_servo.rl.train import train
     from newton_servo.rl.train_config import TrainConfig
-    from newton_servo.config import apply_overrides
+    from newton_servo.runio import RunError, atomic_write_json
+    from newton_servo.study.driver import check_run_settings
 
     run = tmp_path / "runs" / "direct-full-s0"
     train(apply_overrides(TrainConfig(), {"env.num_envs": 16, "budget_env_steps": 384, "ppo.num_steps_per_env": 8}),
@@ -250,6 +251,7 @@ def test_tables_escape_pipes_and_write_numeric_csv():
     assert str(Stat.of(np.array([np.nan, 2.0, np.nan]), 1)) == "2.0 (1 of 3 runs)"
 
 
+@pytest.mark.slow
 def test_sigterm_mid_study_stops_its_runs_with_checkpoints(tmp_path, repo_root):
     """SIGTERM to reproduce.py with two runs at once: both save and stop, none counts as done, exit 75."""
     import os
