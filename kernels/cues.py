@@ -203,8 +203,8 @@ def launch_write_target_mask(color, target_hue_deg, pcfg, image) -> None:
                                                          float(pcfg.min_chroma)], outputs=[image], device=color.device)
 
 
-def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_hue_deg, pcfg, moments, cue, pixel_count):
-    """Launcher of `accumulate_target_moments` then `finalize_cues`; `pcfg` is a `PerceptionConfig`."""
+def launch_accumulate_target_moments(color, depth, roi, env_mask, target_hue_deg, pcfg, moments):
+    """Launcher of `accumulate_target_moments` (into `moments`, zeroed first); `pcfg` is a `PerceptionConfig`."""
     n, height, width = color.shape
     dev = color.device
     moments.zero_()
@@ -214,7 +214,6 @@ def launch_segment_target_cues(color, depth, roi, intrinsics, env_mask, target_h
                 float(pcfg.min_chroma), rows_per_env(dev, height)],
         outputs=[moments], device=dev,
     )
-    launch_finalize_cues(moments, intrinsics, env_mask, width, height, pcfg, cue, pixel_count)
 
 
 def launch_finalize_cues(moments, intrinsics, env_mask, width: int, height: int, pcfg, cue, pixel_count) -> None:

@@ -282,6 +282,23 @@ def intersect_camera_primitive(cp: CamPrim, dx: float, dy: float, near_clip: flo
     return t
 
 
+@wp.func
+def nearest_primitive(prim_cam: wp.array2d[CamPrim], prim_bounds: wp.array2d[wp.vec4i], env: int, n_prims: int,
+                      i: int, j: int, dx: float, dy: float, near_clip: float):
+    """Pixel (i, j)'s nearest primitive of `env` among those whose bounds hold it: (forward depth, index), or
+    (NO_HIT, -1) where none is hit."""
+    best_t = NO_HIT
+    best_p = int(-1)
+    for p in range(n_prims):
+        b = prim_bounds[env, p]
+        if i >= b[0] and i <= b[2] and j >= b[1] and j <= b[3]:
+            t = intersect_camera_primitive(prim_cam[env, p], dx, dy, near_clip)
+            if t < best_t:
+                best_t = t
+                best_p = p
+    return best_t, best_p
+
+
 @wp.kernel
 def rasterize_rows(
     intrinsics: wp.array[wp.vec4],
@@ -311,15 +328,7 @@ def rasterize_rows(
         dy = -(float(j) + 0.5 - k[3]) * inv_fy
         for i in range(box[0], box[2] + 1):
             dx = (float(i) + 0.5 - k[2]) * inv_fx
-            best_t = NO_HIT
-            best_p = int(-1)
-            for p in range(n_prims):
-                b = prim_bounds[env, p]
-                if i >= b[0] and i <= b[2] and j >= b[1] and j <= b[3]:
-                    t = intersect_camera_primitive(prim_cam[env, p], dx, dy, near_clip)
-                    if t < best_t:
-                        best_t = t
-                        best_p = p
+            best_t, best_p = nearest_primitive(prim_cam, prim_bounds, env, n_prims, i, j, dx, dy, near_clip)
             if best_p >= 0:
                 color[env, j, i] = prim_cam[env, best_p].color
                 depth[env, j, i] = best_t
@@ -333,6 +342,20 @@ def rows_per_env(device, height: int) -> int:
     return height if wp.get_device(device).is_cuda else 1
 
 
+def launch_project_primitives(
+    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
+    roi_full, roi, prim_cam, prim_bounds, height: int, width: int
+):
+    """Launcher of `project_primitives` (the first half of a rasterised frame)."""
+    wp.launch(
+        project_primitives, dim=roi.shape[0],
+        inputs=[cam_xform_w, intrinsics, body_q, bodies_per_world, prims.kind, prims.body, prims.xform, prims.size,
+                prims.color, prims.candidate, prims.target, target_scale, target_color, env_mask, float(near_clip),
+                int(roi_full), height, width],
+        outputs=[roi, prim_cam, prim_bounds], device=roi.device,
+    )
+
+
 def launch_rasterize_primitives(
     cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
     roi_full, roi, prim_cam, prim_bounds, color, depth
@@ -341,13 +364,8 @@ def launch_rasterize_primitives(
     per environment (N,)."""
     n, height, width = color.shape
     dev = color.device
-    wp.launch(
-        project_primitives, dim=n,
-        inputs=[cam_xform_w, intrinsics, body_q, bodies_per_world, prims.kind, prims.body, prims.xform, prims.size,
-                prims.color, prims.candidate, prims.target, target_scale, target_color, env_mask, float(near_clip),
-                int(roi_full), height, width],
-        outputs=[roi, prim_cam, prim_bounds], device=dev,
-    )
+    launch_project_primitives(cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color,
+                              env_mask, near_clip, roi_full, roi, prim_cam, prim_bounds, height, width)
     wp.launch(
         rasterize_rows, dim=(n, rows_per_env(dev, height)),
         inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip),

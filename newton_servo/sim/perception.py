@@ -23,13 +23,14 @@ from newton_servo.config import PerceptionConfig
 from newton_servo.kernels.blob_rows import launch_select_blob
 from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.kernels.cues import (
+    launch_accumulate_target_moments,
     launch_finalize_cues,
     launch_mark_cues_on_target,
-    launch_segment_target_cues,
     launch_write_target_mask,
     target_hue_deg,
 )
 from newton_servo.kernels.randomize import launch_randomize_views
+from newton_servo.kernels.raster_cues import launch_rasterize_and_segment
 from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
 from newton_servo.sim.model import ServoModel, pack_rgb
@@ -139,23 +140,26 @@ class Perception(ABC):
         segmentation needs.
         """
 
+    def render_moments(self, state, cam_xform_w: wp.array, env_mask: wp.array) -> None:
+        """`render`, then the moments of all target-coloured pixels (the `merged` rule) into `moments`."""
+        self.render(state, cam_xform_w, env_mask)
+        launch_accumulate_target_moments(self.color, self.depth, self.roi, env_mask, self.target_hue_deg, self.cfg,
+                                         self.moments)
+
     def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None, fresh: bool = False) -> None:
         """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty); `fresh`: a new
         episode's first frame, on which a `nearest` blob rule starts its track."""
         mask = self.no_mask if env_mask is None else env_mask
         sv = self.servo
-        self.render(state, cam_xform_w, mask)
         if self.labels is None:
-            launch_segment_target_cues(
-                self.color, self.depth, self.roi, self.intrinsics, mask, self.target_hue_deg, self.cfg, self.moments,
-                self.cue, self.pixel_count,
-            )
+            self.render_moments(state, cam_xform_w, mask)
         else:
+            self.render(state, cam_xform_w, mask)
             launch_select_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg, self.cfg,
                                fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels,
                                self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count)
-            launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
-                                 self.pixel_count)
+        launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
+                             self.pixel_count)
         launch_mark_cues_on_target(self.cue, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
                                    self.intrinsics, self.target_scale, sv.target_radius_m, mask, self.width,
                                    self.height, self.on_target)
@@ -175,6 +179,16 @@ class RasterPerception(Perception):
             cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
             self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, full_frame or self.full_frame, self.roi, self.prim_cam,
             self.prim_bounds, self.color, self.depth,
+        )
+
+
+    def render_moments(self, state, cam_xform_w, env_mask) -> None:
+        """The frame and its target moments in one pass (`newton_servo.kernels.raster_cues`; equal to `render` then
+        the moments kernel, bit for bit)."""
+        launch_rasterize_and_segment(
+            cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
+            self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi,
+            self.prim_cam, self.prim_bounds, self.color, self.depth, self.target_hue_deg, self.cfg, self.moments,
         )
 
 

@@ -110,3 +110,39 @@ def test_rasterised_and_raytraced_agree(device):
     assert np.abs(px_r[vis] - px_t[vis]).max() < 1.0
     assert np.abs(cue_r[vis, 2] - cue_t[vis, 2]).max() * 5.0 < 0.05  # mean depth within 5 cm
     assert np.abs(n_r[vis] - n_t[vis]).max() <= 0.2 * n_r[vis].max()
+
+
+def test_the_one_pass_frame_and_moments_equal_the_two_kernels(tmp_path):
+    """The rasterised frame with the merged cue's moments in one pass (`kernels/raster_cues.py`, the default) against
+    `render` then the moments kernel: observations, rewards, pixel counts, colour and depth equal bit for bit over 40
+    steps of 24 environments moving about, with an occluder and a same-colour decoy drawn among the target's pixels."""
+    import torch
+
+    from newton_servo.sim.perception import Perception
+
+    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
+                              color=(0.5, 0.5, 0.5))
+    decoy = DistractorSpec(name="Decoy", shape="sphere", size_m=0.2, position_m=(3.0, -0.4, 1.6), color=(1.0, 0.0, 0.0))
+    scene = _scene_with(tmp_path, "mixed.usda", distractors=(occluder, decoy))
+
+    def run(one_pass: bool):
+        env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False})
+        p = env.perception
+        if not one_pass:
+            p.render_moments = lambda state, cam, mask: Perception.render_moments(p, state, cam, mask)
+        g = torch.Generator().manual_seed(3)
+        out = []
+        for _ in range(40):
+            a = (torch.rand(24, 4, generator=g) * 2 - 1) * 0.2
+            a[:, 0] += env.hover_action
+            obs, rew, _, _ = env.step(a)
+            out.append([obs["policy"].numpy().copy(), rew.numpy().copy(), p.pixel_count.numpy().copy(),
+                        p.color.numpy().copy(), p.depth.numpy().copy()])
+        return out
+
+    fused, two = run(True), run(False)
+    for a, b in zip(fused, two, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+    counts = np.stack([step[2] for step in fused])
+    assert (counts > 0).mean() > 0.5  # the target is in view most of the time

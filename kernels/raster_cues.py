@@ -1,0 +1,95 @@
+"""The rasterised frame and the merged cue's mask moments in one pass (the default `merged` blob rule).
+
+`rasterize_and_segment_rows` draws a thread's ROI rows as `rasterize_rows` does and, for each pixel whose nearest
+primitive has the target's colour (`matches_target`, tested once per run of one primitive), adds the pixel to the
+thread's (count, sum x, sum y, sum depth), then adds those to `moments[env]` as `accumulate_target_moments` does:
+the same pixels in the same order, so the moments equal the two kernels' bit for bit (tested), without the second
+pass over the image and its colour tests. The colour and depth buffers are written as before (the other blob
+rules, the mask observation and the recordings read them).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from newton_servo.kernels.cues import matches_target
+from newton_servo.kernels.rasterize import CamPrim, launch_project_primitives, nearest_primitive, rows_per_env
+
+
+@wp.kernel
+def rasterize_and_segment_rows(
+    intrinsics: wp.array[wp.vec4],
+    prim_kind: wp.array[wp.int32],
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
+    roi: wp.array[wp.vec4i],
+    env_mask: wp.array[wp.int32],
+    near_clip: float,
+    row_stride: int,
+    target_hue_deg: float,
+    hue_tol_deg: float,
+    min_chroma: float,
+    # outputs
+    color: wp.array3d[wp.uint32],
+    depth: wp.array3d[wp.float32],
+    moments: wp.array[wp.vec4],
+):
+    """Thread (env, r) draws the ROI rows r, r + R, ... and adds their target-coloured pixels' moments to
+    `moments[env]` (zeroed beforehand). R = H on a GPU, 1 on a CPU."""
+    env, r = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    box = roi[env]
+    k = intrinsics[env]
+    inv_fx = 1.0 / k[0]
+    inv_fy = 1.0 / k[1]
+    n_prims = prim_kind.shape[0]
+    n = float(0.0)
+    sx = float(0.0)
+    sy = float(0.0)
+    sd = float(0.0)
+    prev_p = int(-1)
+    prev_match = bool(False)
+    for j in range(box[1] + r, box[3] + 1, row_stride):
+        dy = -(float(j) + 0.5 - k[3]) * inv_fy
+        for i in range(box[0], box[2] + 1):
+            dx = (float(i) + 0.5 - k[2]) * inv_fx
+            best_t, best_p = nearest_primitive(prim_cam, prim_bounds, env, n_prims, i, j, dx, dy, near_clip)
+            if best_p >= 0:
+                c = prim_cam[env, best_p].color
+                color[env, j, i] = c
+                depth[env, j, i] = best_t
+                if best_p != prev_p:  # neighbouring pixels mostly show one primitive: test its colour once
+                    prev_p = best_p
+                    prev_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
+                if prev_match:
+                    n += 1.0
+                    sx += float(i) + 0.5
+                    sy += float(j) + 0.5
+                    sd += best_t
+            else:
+                color[env, j, i] = wp.uint32(0)
+                depth[env, j, i] = 0.0
+    if n > 0.0:
+        wp.atomic_add(moments, env, wp.vec4(n, sx, sy, sd))
+
+
+def launch_rasterize_and_segment(
+    cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
+    roi_full, roi, prim_cam, prim_bounds, color, depth, target_hue_deg, pcfg, moments
+):
+    """Launcher of `project_primitives` then `rasterize_and_segment_rows` (`moments` zeroed first); `pcfg` is a
+    `PerceptionConfig`."""
+    n, height, width = color.shape
+    dev = color.device
+    launch_project_primitives(cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color,
+                              env_mask, near_clip, roi_full, roi, prim_cam, prim_bounds, height, width)
+    moments.zero_()
+    wp.launch(
+        rasterize_and_segment_rows, dim=(n, rows_per_env(dev, height)),
+        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
+                rows_per_env(dev, height), float(target_hue_deg), float(pcfg.hue_tolerance_deg),
+                float(pcfg.min_chroma)],
+        outputs=[color, depth, moments], device=dev,
+    )
