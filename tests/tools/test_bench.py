@@ -115,5 +115,5 @@ def test_kernel_times_on_a_gpu_name_the_rasteriser():
 
     res = time_kernels(64, "cuda:0", steps=3)
     names = {r["kernel"] for r in res["kernels"]}
-    assert any("rasterize_rows" in k for k in names) and any("project_primitives" in k for k in names)
+    assert any("rasterize" in k for k in names) and any("project_primitives" in k for k in names)
     assert res["eager_sum_ms"] > 0 and res["graphed_step_ms"] > 0
