@@ -160,6 +160,82 @@ def choose_blob(
     track_held[env] = 0
 
 
+@wp.func
+def join_mask_pixel(labels: wp.array2d[wp.int32], env: int, p: int, width: int, z: float, m_w: bool, z_w: float,
+                    m_nw: bool, z_nw: float, m_n: bool, z_n: float, m_ne: bool, z_ne: float, depth_step_m: float):
+    """Pass 1's step for mask pixel p (forward depth z): p starts its own set and joins those of its neighbours W, NW,
+    N, NE (`m_*`: mask pixels, `z_*`: their depths) within `depth_step_m` of z. Two of them near each other are
+    already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
+    W where NW is near W."""
+    labels[env, p] = p
+    root = p  # p's root, kept as the joins below move it
+    n_near = m_n and wp.abs(z_n - z) <= depth_step_m
+    if n_near:
+        root = join_root(labels, env, root, p - width)
+    w_near = m_w and wp.abs(z_w - z) <= depth_step_m
+    if w_near and not (n_near and wp.abs(z_w - z_n) <= depth_step_m):
+        root = join_root(labels, env, root, p - 1)
+    if m_nw and wp.abs(z_nw - z) <= depth_step_m:
+        if not ((n_near and wp.abs(z_nw - z_n) <= depth_step_m)
+                or (w_near and wp.abs(z_nw - z_w) <= depth_step_m)):
+            root = join_root(labels, env, root, p - width - 1)
+    if m_ne and wp.abs(z_ne - z) <= depth_step_m:
+        if not (n_near and wp.abs(z_ne - z_n) <= depth_step_m):
+            root = join_root(labels, env, root, p - width + 1)
+
+
+@wp.func
+def number_and_choose(env: int, box: wp.vec4i, width: int, depth: wp.array3d[wp.float32], rule: int, fresh: int,
+                      min_visible_px: int, merge_ratio: float, merge_hold_frames: int, depth_gate: float,
+                      intrinsics: wp.array[wp.vec4], cam_xform_w: wp.array[wp.transform],
+                      body_q: wp.array[wp.transform], bodies_per_world: int, target_body: int,
+                      labels: wp.array2d[wp.int32], blobs: wp.array2d[wp.vec4], track: wp.array[wp.vec4],
+                      track_held: wp.array[wp.int32], moments: wp.array[wp.vec4], blob_count: wp.array[wp.int32]):
+    """Pass 2 over the ROI `box` after pass 1's sets (`labels`), then the rule's choice (`choose_blob`)."""
+    # pass 2: number the components by their first pixel, sum each one's moments. A mask pixel whose label equals
+    # the last one's (a run pointing at one pixel) is of the same component; the sums of the component being added
+    # to are held in `acc` and written back when another comes: the same additions in the same order as adding
+    # each pixel into `blobs` itself
+    count = int(0)
+    extra = int(0)
+    raw_before = int(-1)
+    k = int(-1)
+    k_acc = int(-1)
+    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    for j in range(box[1], box[3] + 1):
+        for i in range(box[0], box[2] + 1):
+            p = j * width + i
+            raw = labels[env, p]
+            if raw == -1:
+                continue
+            if raw != raw_before:
+                raw_before = raw
+                q = find_root(labels, env, p)
+                code = labels[env, q]
+                if code == q:  # p is its component's first pixel: a new component
+                    if count < MAX_BLOBS:
+                        code = -(count + 2)
+                        blobs[env, count] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+                        count += 1
+                    else:
+                        code = -(MAX_BLOBS + 2)
+                        extra += 1
+                k = -code - 2
+            labels[env, p] = -(k + 2)
+            if k != k_acc:
+                if k_acc >= 0 and k_acc < MAX_BLOBS:
+                    blobs[env, k_acc] = acc
+                k_acc = k
+                if k < MAX_BLOBS:
+                    acc = blobs[env, k]
+            if k < MAX_BLOBS:
+                acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
+    if k_acc >= 0 and k_acc < MAX_BLOBS:
+        blobs[env, k_acc] = acc
+    choose_blob(env, count, extra, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
+                cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
+
+
 @wp.kernel
 def select_target_blob(
     color: wp.array3d[wp.uint32],
@@ -233,70 +309,17 @@ def select_target_blob(
                 labels[env, p] = -1
                 m_w = False
             else:
-                labels[env, p] = p
-                root = p  # p's root, kept as the joins below move it
                 z = depth[env, j, i]
-                n_near = m_n and wp.abs(z_n - z) <= depth_step_m
-                if n_near:
-                    root = join_root(labels, env, root, p - width)
-                w_near = m_w and wp.abs(z_w - z) <= depth_step_m
-                if w_near and not (n_near and wp.abs(z_w - z_n) <= depth_step_m):
-                    root = join_root(labels, env, root, p - 1)
-                if m_nw and wp.abs(z_nw - z) <= depth_step_m:
-                    if not ((n_near and wp.abs(z_nw - z_n) <= depth_step_m)
-                            or (w_near and wp.abs(z_nw - z_w) <= depth_step_m)):
-                        root = join_root(labels, env, root, p - width - 1)
-                if m_ne and wp.abs(z_ne - z) <= depth_step_m:
-                    if not (n_near and wp.abs(z_ne - z_n) <= depth_step_m):
-                        root = join_root(labels, env, root, p - width + 1)
+                join_mask_pixel(labels, env, p, width, z, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne, depth_step_m)
                 m_w = True
                 z_w = z
             m_nw = m_n
             z_nw = z_n
             m_n = m_ne
             z_n = z_ne
-    # pass 2: number the components by their first pixel, sum each one's moments. A mask pixel whose label equals
-    # the last one's (a run pointing at one pixel) is of the same component; the sums of the component being added
-    # to are held in `acc` and written back when another comes: the same additions in the same order as adding
-    # each pixel into `blobs` itself
-    count = int(0)
-    extra = int(0)
-    raw_before = int(-1)
-    k = int(-1)
-    k_acc = int(-1)
-    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    for j in range(box[1], box[3] + 1):
-        for i in range(box[0], box[2] + 1):
-            p = j * width + i
-            raw = labels[env, p]
-            if raw == -1:
-                continue
-            if raw != raw_before:
-                raw_before = raw
-                q = find_root(labels, env, p)
-                code = labels[env, q]
-                if code == q:  # p is its component's first pixel: a new component
-                    if count < MAX_BLOBS:
-                        code = -(count + 2)
-                        blobs[env, count] = wp.vec4(0.0, 0.0, 0.0, 0.0)
-                        count += 1
-                    else:
-                        code = -(MAX_BLOBS + 2)
-                        extra += 1
-                k = -code - 2
-            labels[env, p] = -(k + 2)
-            if k != k_acc:
-                if k_acc >= 0 and k_acc < MAX_BLOBS:
-                    blobs[env, k_acc] = acc
-                k_acc = k
-                if k < MAX_BLOBS:
-                    acc = blobs[env, k]
-            if k < MAX_BLOBS:
-                acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i])
-    if k_acc >= 0 and k_acc < MAX_BLOBS:
-        blobs[env, k_acc] = acc
-    choose_blob(env, count, extra, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
-                cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
+    number_and_choose(env, box, width, depth, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
+                      intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, labels, blobs, track,
+                      track_held, moments, blob_count)
 
 
 def depth_step(pcfg) -> float:

@@ -30,7 +30,7 @@ from newton_servo.kernels.cues import (
     target_hue_deg,
 )
 from newton_servo.kernels.randomize import launch_randomize_views
-from newton_servo.kernels.raster_cues import launch_rasterize_and_segment
+from newton_servo.kernels.raster_cues import launch_rasterize_and_segment, launch_rasterize_and_select_blob
 from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
 from newton_servo.sim.model import ServoModel, pack_rgb
@@ -146,6 +146,14 @@ class Perception(ABC):
         launch_accumulate_target_moments(self.color, self.depth, self.roi, env_mask, self.target_hue_deg, self.cfg,
                                          self.moments)
 
+    def render_blob(self, state, cam_xform_w: wp.array, env_mask: wp.array, fresh: bool) -> None:
+        """`render`, then the blob rule's chosen component's moments into `moments` (`launch_select_blob`)."""
+        sv = self.servo
+        self.render(state, cam_xform_w, env_mask)
+        launch_select_blob(self.color, self.depth, self.roi, env_mask, self.intrinsics, self.target_hue_deg, self.cfg,
+                           fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels,
+                           self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count)
+
     def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None, fresh: bool = False) -> None:
         """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty); `fresh`: a new
         episode's first frame, on which a `nearest` blob rule starts its track."""
@@ -154,10 +162,7 @@ class Perception(ABC):
         if self.labels is None:
             self.render_moments(state, cam_xform_w, mask)
         else:
-            self.render(state, cam_xform_w, mask)
-            launch_select_blob(self.color, self.depth, self.roi, mask, self.intrinsics, self.target_hue_deg, self.cfg,
-                               fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels,
-                               self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count)
+            self.render_blob(state, cam_xform_w, mask, fresh)
         launch_finalize_cues(self.moments, self.intrinsics, mask, self.width, self.height, self.cfg, self.cue,
                              self.pixel_count)
         launch_mark_cues_on_target(self.cue, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body,
@@ -189,6 +194,21 @@ class RasterPerception(Perception):
             cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
             self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi,
             self.prim_cam, self.prim_bounds, self.color, self.depth, self.target_hue_deg, self.cfg, self.moments,
+        )
+
+
+    def render_blob(self, state, cam_xform_w, env_mask, fresh: bool) -> None:
+        """On a CPU the frame and the blob kernel's first pass in one (`newton_servo.kernels.raster_cues`; equal to
+        `render` then the blob kernel, bit for bit); on a GPU `render` then the row kernels."""
+        if wp.get_device(self.device).is_cuda:
+            super().render_blob(state, cam_xform_w, env_mask, fresh)
+            return
+        sv = self.servo
+        launch_rasterize_and_select_blob(
+            cam_xform_w, self.intrinsics, state.body_q, sv.bodies_per_world, sv.prims, self.target_scale,
+            self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi, self.prim_cam,
+            self.prim_bounds, self.color, self.depth, self.target_hue_deg, self.cfg, fresh, sv.target_body,
+            self.labels, self.blobs, self.track, self.track_held, self.moments, self.blob_count,
         )
 
 

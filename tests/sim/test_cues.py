@@ -112,10 +112,12 @@ def test_rasterised_and_raytraced_agree(device):
     assert np.abs(n_r[vis] - n_t[vis]).max() <= 0.2 * n_r[vis].max()
 
 
-def test_the_one_pass_frame_and_moments_equal_the_two_kernels(tmp_path):
-    """The rasterised frame with the merged cue's moments in one pass (`kernels/raster_cues.py`, the default) against
-    `render` then the moments kernel: observations, rewards, pixel counts, colour and depth equal bit for bit over 40
-    steps of 24 environments moving about, with an occluder and a same-colour decoy drawn among the target's pixels."""
+@pytest.mark.parametrize("blob", ["merged", "nearest", "largest"])
+def test_the_one_pass_frame_and_cue_equal_the_two_kernels(tmp_path, blob):
+    """The rasterised frame with its cue in one pass (`kernels/raster_cues.py`, the default): the merged rule's
+    moments, or on the CPU the blob kernel's first pass, against `render` then the cue's own kernel. Observations,
+    rewards, pixel counts, colour and depth (and the blob rules' components and track) equal bit for bit over 40 steps
+    of 24 environments moving about, with an occluder and a same-colour decoy drawn among the target's pixels."""
     import torch
 
     from newton_servo.sim.perception import Perception
@@ -126,10 +128,11 @@ def test_the_one_pass_frame_and_moments_equal_the_two_kernels(tmp_path):
     scene = _scene_with(tmp_path, "mixed.usda", distractors=(occluder, decoy))
 
     def run(one_pass: bool):
-        env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False})
+        env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False, "perception.blob": blob})
         p = env.perception
         if not one_pass:
             p.render_moments = lambda state, cam, mask: Perception.render_moments(p, state, cam, mask)
+            p.render_blob = lambda state, cam, mask, fresh: Perception.render_blob(p, state, cam, mask, fresh)
         g = torch.Generator().manual_seed(3)
         out = []
         for _ in range(40):
@@ -137,7 +140,9 @@ def test_the_one_pass_frame_and_moments_equal_the_two_kernels(tmp_path):
             a[:, 0] += env.hover_action
             obs, rew, _, _ = env.step(a)
             out.append([obs["policy"].numpy().copy(), rew.numpy().copy(), p.pixel_count.numpy().copy(),
-                        p.color.numpy().copy(), p.depth.numpy().copy()])
+                        p.color.numpy().copy(), p.depth.numpy().copy()]
+                       + ([] if blob == "merged" else [p.blob_count.numpy().copy(), p.blobs.numpy().copy(),
+                                                       p.track.numpy().copy(), p.track_held.numpy().copy()]))
         return out
 
     fused, two = run(True), run(False)
@@ -146,3 +151,5 @@ def test_the_one_pass_frame_and_moments_equal_the_two_kernels(tmp_path):
             np.testing.assert_array_equal(x, y)
     counts = np.stack([step[2] for step in fused])
     assert (counts > 0).mean() > 0.5  # the target is in view most of the time
+    if blob != "merged":
+        assert max(step[5].max() for step in fused) >= 2  # somewhere the mask had two components
