@@ -44,8 +44,9 @@ def main(argv: list[str]) -> int:
                    help="on a CPU: each step as Warp's CPU graph (on, the default), its kernels launched one by one "
                         "(off), or a row of each side by side (both); with --train too")
     p.add_argument("--kernels", action="store_true",
-                   help="on CUDA: each Warp kernel's device time per rasterised step at --counts environments "
-                        "(the step launched kernel by kernel, beside the graphed step) instead")
+                   help="each Warp kernel's time per rasterised step at --counts environments (the step launched "
+                        "kernel by kernel, beside the graphed step; CUDA: device time, CPU: each launch's wall "
+                        "clock) instead")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
@@ -107,10 +108,8 @@ def _train(args, device: str, machine: str) -> int:
 def _kernels(args, device: str, machine: str) -> int:
     from newton_servo.tools.kernel_times import format_kernel_times, time_kernels  # noqa: PLC0415 (defers newton)
 
-    if not device.startswith("cuda"):
-        raise SystemExit(f"bench.py: --kernels needs a CUDA device (got {device})")
     results = []
-    for n in args.counts or (4096, 262144):
+    for n in args.counts or ((4096, 262144) if device.startswith("cuda") else (1024, 4096)):
         for blob in args.blob:
             print(f"[newton-servo] kernel times at {n:,} envs, blob {blob} on {device}", flush=True)
             results.append(time_kernels(n, device, blob=blob, realism=args.realism[0]))

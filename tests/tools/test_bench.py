@@ -99,10 +99,20 @@ def test_kernel_times_sum_each_kernel_per_step_without_its_module_hash():
     assert abs(sum(r["share"] for r in rows) - 1.0) < 1e-12 and abs(rows[0]["share"] - 4.0 / 5.0) < 1e-12
 
 
-def test_kernel_times_refuse_a_cpu_in_one_line(repo_root):
-    r = subprocess.run([sys.executable, "scripts/bench.py", "--device", "cpu", "--kernels"], cwd=repo_root,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode != 0 and "CUDA" in r.stderr and "Traceback" not in r.stderr
+def test_kernel_times_on_a_cpu_time_each_launch(tmp_path, repo_root):
+    out = tmp_path / "kernels.json"
+    r = subprocess.run([sys.executable, "scripts/bench.py", "--device", "cpu", "--kernels", "--counts", "8",
+                        "--blob", "merged", "nearest", "--json", str(out)], cwd=repo_root, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    results = json.loads(out.read_text())["results"]
+    assert [(x["num_envs"], x["blob"]) for x in results] == [(8, "merged"), (8, "nearest")]
+    for x in results:
+        names = {k["kernel"]: k for k in x["kernels"]}
+        assert any("rasterize" in k for k in names) and "project_primitives" in names
+        assert names["project_primitives"]["launches_per_step"] >= 1 and x["eager_sum_ms"] > 0
+        assert x["graphed_step_ms"] > 0  # the CPU step graph beside it
+    assert "| project_primitives |" in r.stdout
 
 
 def test_kernel_times_on_a_gpu_name_the_rasteriser():
