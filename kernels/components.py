@@ -161,27 +161,48 @@ def choose_blob(
 
 
 @wp.func
+def join_counted(labels: wp.array2d[wp.int32], env: int, root: int, q: int):
+    """`join_root` (the same links), and 1 where two sets became one (0 where q was already in root's)."""
+    rq = find_root(labels, env, q)
+    if rq < root:
+        labels[env, root] = rq
+        return rq, 1
+    if root < rq:
+        labels[env, rq] = root
+        return root, 1
+    return root, 0
+
+
+@wp.func
 def join_mask_pixel(labels: wp.array2d[wp.int32], env: int, p: int, width: int, z: float, m_w: bool, z_w: float,
-                    m_nw: bool, z_nw: float, m_n: bool, z_n: float, m_ne: bool, z_ne: float, depth_step_m: float):
+                    m_nw: bool, z_nw: float, m_n: bool, z_n: float, m_ne: bool, z_ne: float,
+                    depth_step_m: float) -> int:
     """Pass 1's step for mask pixel p (forward depth z): p starts its own set and joins those of its neighbours W, NW,
     N, NE (`m_*`: mask pixels, `z_*`: their depths) within `depth_step_m` of z. Two of them near each other are
     already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
-    W where NW is near W."""
+    W where NW is near W. Returns how many sets the joins merged into p's."""
     labels[env, p] = p
     root = p  # p's root, kept as the joins below move it
+    merges = int(0)
+    m = int(0)
     n_near = m_n and wp.abs(z_n - z) <= depth_step_m
     if n_near:
-        root = join_root(labels, env, root, p - width)
+        root, m = join_counted(labels, env, root, p - width)
+        merges += m
     w_near = m_w and wp.abs(z_w - z) <= depth_step_m
     if w_near and not (n_near and wp.abs(z_w - z_n) <= depth_step_m):
-        root = join_root(labels, env, root, p - 1)
+        root, m = join_counted(labels, env, root, p - 1)
+        merges += m
     if m_nw and wp.abs(z_nw - z) <= depth_step_m:
         if not ((n_near and wp.abs(z_nw - z_n) <= depth_step_m)
                 or (w_near and wp.abs(z_nw - z_w) <= depth_step_m)):
-            root = join_root(labels, env, root, p - width - 1)
+            root, m = join_counted(labels, env, root, p - width - 1)
+            merges += m
     if m_ne and wp.abs(z_ne - z) <= depth_step_m:
         if not (n_near and wp.abs(z_ne - z_n) <= depth_step_m):
-            root = join_root(labels, env, root, p - width + 1)
+            root, m = join_counted(labels, env, root, p - width + 1)
+            merges += m
+    return merges
 
 
 @wp.func

@@ -11,15 +11,23 @@ rules, the mask observation and the recordings read them).
 `rasterize_and_select_blob` (one thread per environment, a CPU's layout) draws the ROI in raster order and runs the
 blob kernel's first pass (`join_mask_pixel`, the union with the already drawn W, NW, N and NE neighbours) on each
 pixel as it is drawn, then its second pass and choice (`number_and_choose`): the same unions in the same order as
-`select_target_blob` on the finished frame, so its labels, blobs and moments are the two kernels' bit for bit
-(tested). A GPU draws each row in its own thread and keeps the row kernels of `newton_servo.kernels.blob_rows`.
+`select_target_blob` on the finished frame, so its blobs and moments are the two kernels' bit for bit (tested).
+It counts the mask's sets as it joins them; with none or one (most frames) the one component's moments are the
+sums of all its pixels, taken as they are drawn, and the second pass is skipped (the labels, scratch, are then
+left unnumbered). A GPU draws each row in its own thread and keeps the row kernels of `newton_servo.kernels.blob_rows`.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from newton_servo.kernels.components import BLOB_RULES, depth_step, join_mask_pixel, number_and_choose
+from newton_servo.kernels.components import (
+    BLOB_RULES,
+    choose_blob,
+    depth_step,
+    join_mask_pixel,
+    number_and_choose,
+)
 from newton_servo.kernels.cues import matches_target
 from newton_servo.kernels.rasterize import CamPrim, launch_project_primitives, nearest_primitive, rows_per_env
 
@@ -151,6 +159,8 @@ def rasterize_and_select_blob(
     n_prims = prim_kind.shape[0]
     prev_p = int(-1)
     prev_match = bool(False)
+    sets = int(0)  # the mask's sets so far: one per pixel, one less per merge
+    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)  # the moments of all mask pixels (the one component's, where there is one)
     for j in range(box[1], box[3] + 1):
         dy = -(float(j) + 0.5 - k[3]) * inv_fy
         up = j > box[1]
@@ -188,17 +198,24 @@ def rasterize_and_select_blob(
                 labels[env, p] = -1
                 m_w = False
             else:
-                join_mask_pixel(labels, env, p, width, best_t, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne,
-                                depth_step_m)
+                sets += 1 - join_mask_pixel(labels, env, p, width, best_t, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne,
+                                            depth_step_m)
+                acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, best_t)
                 m_w = True
                 z_w = best_t
             m_nw = m_n
             z_nw = z_n
             m_n = m_ne
             z_n = z_ne
-    number_and_choose(env, box, width, depth, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
-                      intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, labels, blobs, track,
-                      track_held, moments, blob_count)
+    if sets <= 1:  # none or one component (the common case): its moments are the sums above, in the same order
+        if sets == 1:
+            blobs[env, 0] = acc
+        choose_blob(env, sets, 0, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
+                    cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
+    else:
+        number_and_choose(env, box, width, depth, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames,
+                          depth_gate, intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, labels, blobs,
+                          track, track_held, moments, blob_count)
 
 
 def launch_rasterize_and_select_blob(
