@@ -33,8 +33,7 @@ from newton_servo.kernels.components import (
     find_root,
     launch_select_target_blob,
 )
-from newton_servo.kernels.cues import matches_target
-from newton_servo.kernels.rasterize import rows_per_env
+from newton_servo.kernels.cues import matches_target, rows_per_env
 
 
 @wp.func

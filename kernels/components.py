@@ -31,6 +31,7 @@ from __future__ import annotations
 import warp as wp
 
 from newton_servo.kernels.cues import matches_target, project_target_centre
+from newton_servo.kernels.rasterize import CamPrim, nearest_primitive
 
 MAX_BLOBS = 16
 BLOB_RULES = {"merged": 0, "largest": 1, "nearest": 2}
@@ -278,6 +279,10 @@ def select_target_blob(
     body_q: wp.array[wp.transform],
     bodies_per_world: int,
     target_body: int,
+    # the primitives to draw as each pixel is reached (empty: `color` and `depth` hold the finished frame)
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
+    near_clip: float,
     # scratch
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
@@ -290,20 +295,32 @@ def select_target_blob(
     blob_count: wp.array[wp.int32],
 ):
     """One thread per environment: the mask's components in its ROI, and the selected one's moments (module doc).
-    `fresh` 1: an episode's first frame (`nearest` starts its track on the target's ground-truth projection)."""
+    `fresh` 1: an episode's first frame (`nearest` starts its track on the target's ground-truth projection). With
+    `prim_cam` it draws each pixel (as `rasterize_rows` does) just before its step of pass 1, in raster order, so the
+    pass sees what it would see on the finished frame."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
     width = color.shape[2]
     box = roi[env]
+    draw = prim_cam.shape[0] > 0
+    n_prims = int(0)
+    if draw:
+        n_prims = prim_cam.shape[1]
+    k = intrinsics[env]
+    inv_fx = 1.0 / k[0]
+    inv_fy = 1.0 / k[1]
     # pass 1: union-find over the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours
-    # before it in raster order) whose depth is within `depth_step_m` of its own. Two of them near each other are
-    # already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
-    # W where NW is near W. Whether each neighbour is a mask pixel, and its depth, slide along the row in registers
-    # (the row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above once.
+    # before it in raster order; `join_mask_pixel`). Whether each neighbour is a mask pixel, and its depth, slide along
+    # the row in registers (the row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above
+    # once. The sets are counted as they are joined, and all mask pixels' moments summed in raster order: with none
+    # or one component (most frames) those sums are its moments and pass 2 is skipped (the labels, scratch, are then
+    # left unnumbered).
     last = wp.uint32(0)
     last_match = bool(False)  # colour 0 (nothing drawn) never matches
+    sets = int(0)
+    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
     for j in range(box[1], box[3] + 1):
         up = j > box[1]
         m_nw = bool(False)
@@ -322,7 +339,20 @@ def select_target_blob(
             if up and i < box[2]:
                 m_ne = labels[env, p - width + 1] >= 0
                 z_ne = depth[env, j - 1, i + 1]
-            c = color[env, j, i]
+            c = wp.uint32(0)
+            z = float(0.0)
+            if draw:
+                dx = (float(i) + 0.5 - k[2]) * inv_fx
+                dy = -(float(j) + 0.5 - k[3]) * inv_fy
+                t, q = nearest_primitive(prim_cam, prim_bounds, env, n_prims, i, j, dx, dy, near_clip)
+                if q >= 0:
+                    c = prim_cam[env, q].color
+                    z = t
+                color[env, j, i] = c
+                depth[env, j, i] = z
+            else:
+                c = color[env, j, i]
+                z = depth[env, j, i]
             if c != last:  # neighbouring pixels mostly share a colour: test each new one once
                 last = c
                 last_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
@@ -330,17 +360,24 @@ def select_target_blob(
                 labels[env, p] = -1
                 m_w = False
             else:
-                z = depth[env, j, i]
-                join_mask_pixel(labels, env, p, width, z, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne, depth_step_m)
+                sets += 1 - join_mask_pixel(labels, env, p, width, z, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne,
+                                            depth_step_m)
+                acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, z)
                 m_w = True
                 z_w = z
             m_nw = m_n
             z_nw = z_n
             m_n = m_ne
             z_n = z_ne
-    number_and_choose(env, box, width, depth, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
-                      intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, labels, blobs, track,
-                      track_held, moments, blob_count)
+    if sets <= 1:  # the one component's moments: the sums above, the additions pass 2 would make, in its order
+        if sets == 1:
+            blobs[env, 0] = acc
+        choose_blob(env, sets, 0, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate, intrinsics,
+                    cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
+    else:
+        number_and_choose(env, box, width, depth, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames,
+                          depth_gate, intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, labels, blobs,
+                          track, track_held, moments, blob_count)
 
 
 def depth_step(pcfg) -> float:
@@ -350,12 +387,15 @@ def depth_step(pcfg) -> float:
 
 def launch_select_target_blob(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool,
                               cam_xform_w, body_q, bodies_per_world: int, target_body: int, labels, blobs, track,
-                              track_held, moments, blob_count) -> None:
-    """Launcher of `select_target_blob`; `pcfg` is a `PerceptionConfig` (its `blob` rule, not `merged`)."""
+                              track_held, moments, blob_count, prim_cam=None, prim_bounds=None,
+                              near_clip: float = 0.0) -> None:
+    """Launcher of `select_target_blob`; `pcfg` is a `PerceptionConfig` (its `blob` rule, not `merged`). With
+    `prim_cam` and `prim_bounds` (`project_primitives`'s) it draws the frame as it goes."""
     wp.launch(select_target_blob, dim=color.shape[0],
               inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
                       float(pcfg.min_chroma), depth_step(pcfg), BLOB_RULES[pcfg.blob], int(fresh),
                       int(pcfg.min_visible_px),
                       float(pcfg.merge_ratio), int(pcfg.merge_hold_frames), float(pcfg.depth_gate), cam_xform_w, body_q,
-                      int(bodies_per_world), int(target_body), labels, blobs, track, track_held],
+                      int(bodies_per_world), int(target_body), prim_cam, prim_bounds, float(near_clip), labels, blobs,
+                      track, track_held],
               outputs=[moments, blob_count], device=color.device)

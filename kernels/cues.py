@@ -14,7 +14,10 @@ import math
 import numpy as np
 import warp as wp
 
-from newton_servo.kernels.rasterize import rows_per_env
+
+def rows_per_env(device, height: int) -> int:
+    """Threads per environment of the row kernels: every row its own thread on a GPU, one loop on a CPU."""
+    return height if wp.get_device(device).is_cuda else 1
 
 
 @wp.func

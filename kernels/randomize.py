@@ -21,7 +21,6 @@ import warp as wp
 
 from newton_servo.kernels.actuators import VehicleParams
 
-
 DRAWS = ("mass_scale", "inertia_scale", "thrust_scale", "moment_scale", "motor_tau_scale", "camera_pitch_rad",
          "focal_scale", "target_radius_scale", "target_hue_deg")
 """The columns of the draws' record (`scales`), in the order they are drawn."""

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from newton_servo.kernels.cues import matches_target, rows_per_env
+
 PRIM_SPHERE = wp.constant(0)
 PRIM_BOX = wp.constant(1)
 PRIM_PLANE = wp.constant(2)
@@ -309,12 +311,19 @@ def rasterize_rows(
     env_mask: wp.array[wp.int32],
     near_clip: float,
     row_stride: int,
+    target_hue_deg: float,
+    hue_tol_deg: float,
+    min_chroma: float,
     # outputs
     color: wp.array3d[wp.uint32],
     depth: wp.array3d[wp.float32],
+    moments: wp.array[wp.vec4],
 ):
     """Thread (env, r) draws the ROI rows r, r + R, ... (R threads per env): each pixel's nearest
-    primitive, colour 0 and depth 0 where there is none. R = H on a GPU, 1 on a CPU."""
+    primitive, colour 0 and depth 0 where there is none. R = H on a GPU, 1 on a CPU. With `moments` (not empty,
+    zeroed beforehand) it also adds its target-coloured pixels' (count, sum x, sum y, sum depth) to `moments[env]`,
+    as `accumulate_target_moments` does on the finished frame: the same pixels in the same order, the colour tested
+    once per run of one primitive's pixels."""
     env, r = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
@@ -324,22 +333,36 @@ def rasterize_rows(
     inv_fx = 1.0 / k[0]
     inv_fy = 1.0 / k[1]
     n_prims = prim_kind.shape[0]
+    segment = moments.shape[0] > 0
+    n = float(0.0)
+    sx = float(0.0)
+    sy = float(0.0)
+    sd = float(0.0)
+    prev_p = int(-1)
+    prev_match = bool(False)
     for j in range(box[1] + r, box[3] + 1, row_stride):
         dy = -(float(j) + 0.5 - k[3]) * inv_fy
         for i in range(box[0], box[2] + 1):
             dx = (float(i) + 0.5 - k[2]) * inv_fx
             best_t, best_p = nearest_primitive(prim_cam, prim_bounds, env, n_prims, i, j, dx, dy, near_clip)
             if best_p >= 0:
-                color[env, j, i] = prim_cam[env, best_p].color
+                c = prim_cam[env, best_p].color
+                color[env, j, i] = c
                 depth[env, j, i] = best_t
+                if segment:
+                    if best_p != prev_p:  # neighbouring pixels mostly show one primitive: test its colour once
+                        prev_p = best_p
+                        prev_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
+                    if prev_match:
+                        n += 1.0
+                        sx += float(i) + 0.5
+                        sy += float(j) + 0.5
+                        sd += best_t
             else:
                 color[env, j, i] = wp.uint32(0)
                 depth[env, j, i] = 0.0
-
-
-def rows_per_env(device, height: int) -> int:
-    """Threads per environment of the row kernels: every row its own thread on a GPU, one loop on a CPU."""
-    return height if wp.get_device(device).is_cuda else 1
+    if n > 0.0:
+        wp.atomic_add(moments, env, wp.vec4(n, sx, sy, sd))
 
 
 def launch_project_primitives(
@@ -358,17 +381,22 @@ def launch_project_primitives(
 
 def launch_rasterize_primitives(
     cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
-    roi_full, roi, prim_cam, prim_bounds, color, depth
+    roi_full, roi, prim_cam, prim_bounds, color, depth, moments=None, target_hue_deg: float = 0.0, pcfg=None
 ):
     """Launcher of `project_primitives` then `rasterize_rows`; `intrinsics`, `target_scale` and `target_color` are
-    per environment (N,)."""
+    per environment (N,). With `moments` (zeroed here) the target's moments too, by `target_hue_deg` and the
+    `PerceptionConfig` `pcfg`'s colour test."""
     n, height, width = color.shape
     dev = color.device
     launch_project_primitives(cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color,
                               env_mask, near_clip, roi_full, roi, prim_cam, prim_bounds, height, width)
+    hue_tol, chroma = 0.0, 0.0
+    if moments is not None:
+        moments.zero_()
+        hue_tol, chroma = float(pcfg.hue_tolerance_deg), float(pcfg.min_chroma)
     wp.launch(
         rasterize_rows, dim=(n, rows_per_env(dev, height)),
         inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
-                rows_per_env(dev, height)],
-        outputs=[color, depth], device=dev,
+                rows_per_env(dev, height), float(target_hue_deg), hue_tol, chroma],
+        outputs=[color, depth, moments], device=dev,
     )

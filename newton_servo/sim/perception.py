@@ -21,7 +21,7 @@ from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
 from newton_servo.kernels.blob_rows import launch_select_blob
-from newton_servo.kernels.components import MAX_BLOBS
+from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
 from newton_servo.kernels.cues import (
     launch_accumulate_target_moments,
     launch_finalize_cues,
@@ -30,8 +30,7 @@ from newton_servo.kernels.cues import (
     target_hue_deg,
 )
 from newton_servo.kernels.randomize import launch_randomize_views
-from newton_servo.kernels.raster_cues import launch_rasterize_and_segment, launch_rasterize_and_select_blob
-from newton_servo.kernels.rasterize import CamPrim, launch_rasterize_primitives
+from newton_servo.kernels.rasterize import CamPrim, launch_project_primitives, launch_rasterize_primitives
 from newton_servo.kernels.views import launch_fill_full_roi, launch_select_views
 from newton_servo.sim.model import ServoModel, pack_rgb
 
@@ -178,6 +177,7 @@ class RasterPerception(Perception):
         shape = (num_envs, servo.prims.count)
         self.prim_cam = wp.zeros(shape, dtype=CamPrim, device=device)  # (N, P) primitives set up per camera
         self.prim_bounds = wp.zeros(shape, dtype=wp.vec4i, device=device)  # (N, P) pixel bounds
+        self.by_rows = wp.get_device(device).is_cuda  # the blob rules' kernels (`launch_select_blob`'s choice)
 
     def render(self, state, cam_xform_w, env_mask, full_frame: bool = False) -> None:
         launch_rasterize_primitives(
@@ -188,27 +188,31 @@ class RasterPerception(Perception):
 
 
     def render_moments(self, state, cam_xform_w, env_mask) -> None:
-        """The frame and its target moments in one pass (`newton_servo.kernels.raster_cues`; equal to `render` then
-        the moments kernel, bit for bit)."""
-        launch_rasterize_and_segment(
-            cam_xform_w, self.intrinsics, state.body_q, self.servo.bodies_per_world, self.servo.prims,
-            self.target_scale, self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi,
-            self.prim_cam, self.prim_bounds, self.color, self.depth, self.target_hue_deg, self.cfg, self.moments,
+        """The frame and its target moments in one pass (`rasterize_rows` with `moments`; equal to `render` then the
+        moments kernel, bit for bit)."""
+        sv = self.servo
+        launch_rasterize_primitives(
+            cam_xform_w, self.intrinsics, state.body_q, sv.bodies_per_world, sv.prims, self.target_scale,
+            self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi, self.prim_cam,
+            self.prim_bounds, self.color, self.depth, self.moments, self.target_hue_deg, self.cfg,
         )
 
-
     def render_blob(self, state, cam_xform_w, env_mask, fresh: bool) -> None:
-        """On a CPU the frame and the blob kernel's first pass in one (`newton_servo.kernels.raster_cues`; equal to
-        `render` then the blob kernel, bit for bit); on a GPU `render` then the row kernels."""
-        if wp.get_device(self.device).is_cuda:
+        """On a CPU the blob kernel draws the frame as its first pass goes (`select_target_blob` with the projected
+        primitives; equal to `render` then the blob kernel, bit for bit); on a GPU `render` then the row kernels."""
+        if self.by_rows:
             super().render_blob(state, cam_xform_w, env_mask, fresh)
             return
         sv = self.servo
-        launch_rasterize_and_select_blob(
+        launch_project_primitives(
             cam_xform_w, self.intrinsics, state.body_q, sv.bodies_per_world, sv.prims, self.target_scale,
             self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi, self.prim_cam,
-            self.prim_bounds, self.color, self.depth, self.target_hue_deg, self.cfg, fresh, sv.target_body,
-            self.labels, self.blobs, self.track, self.track_held, self.moments, self.blob_count,
+            self.prim_bounds, self.height, self.width,
+        )
+        launch_select_target_blob(
+            self.color, self.depth, self.roi, env_mask, self.intrinsics, self.target_hue_deg, self.cfg, fresh,
+            cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels, self.blobs, self.track,
+            self.track_held, self.moments, self.blob_count, self.prim_cam, self.prim_bounds, self.cfg.near_clip_m,
         )
 
 

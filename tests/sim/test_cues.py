@@ -114,8 +114,8 @@ def test_rasterised_and_raytraced_agree(device):
 
 @pytest.mark.parametrize("blob", ["merged", "nearest", "largest"])
 def test_the_one_pass_frame_and_cue_equal_the_two_kernels(tmp_path, blob):
-    """The rasterised frame with its cue in one pass (`kernels/raster_cues.py`, the default): the merged rule's
-    moments, or on the CPU the blob kernel's first pass, against `render` then the cue's own kernel. Observations,
+    """The rasterised frame with its cue in one pass (the default): the merged rule's moments (`rasterize_rows` with
+    `moments`), or on the CPU the blob kernel drawing as it goes, against `render` then the cue's own kernel. Observations,
     rewards, pixel counts, colour and depth (and the blob rules' components and track) equal bit for bit over 40 steps
     of 24 environments moving about, with an occluder and a same-colour decoy drawn among the target's pixels."""
     import torch

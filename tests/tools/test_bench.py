@@ -109,7 +109,8 @@ def test_kernel_times_on_a_cpu_time_each_launch(tmp_path, repo_root):
     assert [(x["num_envs"], x["blob"]) for x in results] == [(8, "merged"), (8, "nearest")]
     for x in results:
         names = {k["kernel"]: k for k in x["kernels"]}
-        assert any("rasterize" in k for k in names) and "project_primitives" in names
+        drawn_by = "rasterize" if x["blob"] == "merged" else "select_target_blob"  # (the CPU blob kernel draws)
+        assert any(drawn_by in k for k in names) and "project_primitives" in names
         assert names["project_primitives"]["launches_per_step"] >= 1 and x["eager_sum_ms"] > 0
         assert x["graphed_step_ms"] > 0  # the CPU step graph beside it
     assert "| project_primitives |" in r.stdout
