@@ -16,16 +16,33 @@ rsl-rl's mathematics and its storage, and changes only how the update runs on CU
 
 On a CPU, under torchrun, or with anything the graph does not cover (recurrent models, RND, symmetry,
 mixed precision, per-mini-batch advantage normalisation, an optimiser other than Adam) it is rsl-rl's
-`PPO.update` unchanged. `tests/rl/test_ppo_graph.py` checks that the update body gives rsl-rl's result.
+`PPO.update`, with one change that leaves every number as it was: rsl-rl's generator draws one permutation per
+update and gathers each mini-batch from the storage again in every epoch; `gathered_once` gathers the mini-batches in
+the first epoch and hands the same ones to the later epochs (on the 2-core CPU about a tenth to a quarter of the
+update at 1,024 environments). `tests/rl/test_ppo_graph.py` checks that the update body gives rsl-rl's result, and
+that the eager update is rsl-rl's bit for bit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from functools import partial
 from itertools import chain
 
 import torch
 from rsl_rl.algorithms import PPO
+from rsl_rl.storage import RolloutStorage
 from torch import nn
+
+
+def gathered_once(storage: RolloutStorage, num_mini_batches: int,
+                  num_epochs: int = 8) -> Iterator[RolloutStorage.Batch]:
+    """rsl-rl's `mini_batch_generator` with each mini-batch gathered once: its one permutation (one `randperm`, as
+    rsl-rl's) split into `num_mini_batches`, the same batches in every one of `num_epochs`. For updates that do not
+    change a batch they are handed (no symmetry augmentation, no per-mini-batch advantage normalisation)."""
+    batches = list(RolloutStorage.mini_batch_generator(storage, num_mini_batches, 1))
+    for _ in range(num_epochs):
+        yield from batches
 
 
 class GraphedPPO(PPO):
@@ -43,6 +60,8 @@ class GraphedPPO(PPO):
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, foreach=True)
+        elif self.symmetry is None and not self.normalize_advantage_per_mini_batch:  # rsl-rl's eager update
+            self.storage.mini_batch_generator = partial(gathered_once, self.storage)
 
     def graph_supported(self, optimizer: str) -> bool:
         """Whether this configuration is one the captured update covers."""

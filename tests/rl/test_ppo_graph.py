@@ -12,7 +12,7 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 
-from newton_servo.rl.ppo_graph import GraphedPPO
+from newton_servo.rl.ppo_graph import GraphedPPO, gathered_once
 
 NUM_ENVS, STEPS, OBS, CRIT, ACT = 64, 8, 12, 15, 4
 GROUPS = {"actor": ["policy"], "critic": ["critic"]}
@@ -83,6 +83,38 @@ def test_update_body_matches_rsl_rl_update_on_cpu():
         assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
         torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-4, atol=1e-6)
     assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))  # the updates did change the networks
+
+
+def test_the_eager_update_gathering_once_is_rsl_rls_bit_for_bit():
+    ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu")
+    assert ours.storage.mini_batch_generator.func is gathered_once
+    for it in range(3):
+        _fill_alike((ref, ours), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        rng_ref = torch.get_rng_state()
+        torch.manual_seed(7 + it)
+        losses = ours.update()
+        assert losses == losses_ref
+        assert ours.learning_rate == ref.learning_rate
+        assert torch.equal(_params(ours), _params(ref))
+        assert torch.equal(torch.get_rng_state(), rng_ref)  # the same random draws: later rollouts sample alike
+    assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))
+
+
+def test_gathered_once_hands_rsl_rls_mini_batches_in_every_epoch():
+    alg = _build(PPO, "cpu")
+    _fill(alg, 0)
+    torch.manual_seed(3)
+    theirs = list(alg.storage.mini_batch_generator(4, 3))
+    torch.manual_seed(3)
+    ours = list(gathered_once(alg.storage, 4, 3))
+    assert len(ours) == len(theirs) == 12
+    for a, b in zip(ours, theirs, strict=True):
+        assert torch.equal(a.observations["policy"], b.observations["policy"])
+        assert torch.equal(a.actions, b.actions) and torch.equal(a.advantages, b.advantages)
+        assert all(torch.equal(x, y) for x, y in zip(a.old_distribution_params, b.old_distribution_params, strict=True))
+    assert ours[0] is ours[4] is ours[8]  # gathered in the first epoch, handed again
 
 
 def test_checkpoint_is_device_neutral():
