@@ -176,23 +176,23 @@ def join_counted(labels: wp.array2d[wp.int32], env: int, root: int, q: int):
 
 @wp.func
 def join_mask_pixel(labels: wp.array2d[wp.int32], env: int, p: int, width: int, z: float, m_w: bool, z_w: float,
-                    m_nw: bool, z_nw: float, m_n: bool, z_n: float, m_ne: bool, z_ne: float,
-                    depth_step_m: float) -> int:
-    """Pass 1's step for mask pixel p (forward depth z): p starts its own set and joins those of its neighbours W, NW,
-    N, NE (`m_*`: mask pixels, `z_*`: their depths) within `depth_step_m` of z. Two of them near each other are
-    already one set (each joined the other, or N, when it was drawn): N joins alone where W, NW and NE are near N,
-    W where NW is near W. Returns how many sets the joins merged into p's."""
-    labels[env, p] = p
-    root = p  # p's root, kept as the joins below move it
-    merges = int(0)
+                    root_w: int, m_nw: bool, z_nw: float, m_n: bool, z_n: float, m_ne: bool, z_ne: float,
+                    depth_step_m: float):
+    """Pass 1's step for mask pixel p (depth z): p joins the sets of its neighbours W, NW, N, NE (`m_*`: mask pixels,
+    `z_*`: depths) within `depth_step_m` of z. Neighbouring mask pixels near in depth are one set once both are
+    passed: a near W (its root `root_w`, the last step's) takes p in with no search and brings N and NW where they are
+    near W; N brings NE where near it. Returns p's root and the set count's fall (-1: p is a new set)."""
+    merges = int(-1)
     m = int(0)
-    n_near = m_n and wp.abs(z_n - z) <= depth_step_m
-    if n_near:
-        root, m = join_counted(labels, env, root, p - width)
-        merges += m
+    root = p
     w_near = m_w and wp.abs(z_w - z) <= depth_step_m
-    if w_near and not (n_near and wp.abs(z_w - z_n) <= depth_step_m):
-        root, m = join_counted(labels, env, root, p - 1)
+    if w_near:
+        root = root_w  # a run goes on: p is in W's set
+        merges = 0
+    labels[env, p] = root
+    n_near = m_n and wp.abs(z_n - z) <= depth_step_m
+    if n_near and not (w_near and wp.abs(z_n - z_w) <= depth_step_m):
+        root, m = join_counted(labels, env, root, p - width)
         merges += m
     if m_nw and wp.abs(z_nw - z) <= depth_step_m:
         if not ((n_near and wp.abs(z_nw - z_n) <= depth_step_m)
@@ -203,7 +203,7 @@ def join_mask_pixel(labels: wp.array2d[wp.int32], env: int, p: int, width: int, 
         if not (n_near and wp.abs(z_ne - z_n) <= depth_step_m):
             root, m = join_counted(labels, env, root, p - width + 1)
             merges += m
-    return merges
+    return root, merges
 
 
 @wp.func
@@ -332,6 +332,7 @@ def select_target_blob(
             z_n = depth[env, j - 1, box[0]]
         m_w = bool(False)
         z_w = float(0.0)
+        root_w = int(-1)  # W's root, while W is a mask pixel
         for i in range(box[0], box[2] + 1):
             p = j * width + i
             m_ne = bool(False)
@@ -360,8 +361,9 @@ def select_target_blob(
                 labels[env, p] = -1
                 m_w = False
             else:
-                sets += 1 - join_mask_pixel(labels, env, p, width, z, m_w, z_w, m_nw, z_nw, m_n, z_n, m_ne, z_ne,
-                                            depth_step_m)
+                root_w, merges = join_mask_pixel(labels, env, p, width, z, m_w, z_w, root_w, m_nw, z_nw, m_n, z_n,
+                                                 m_ne, z_ne, depth_step_m)
+                sets -= merges
                 acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, z)
                 m_w = True
                 z_w = z

@@ -8,6 +8,7 @@ in the loop). Each measured step is one captured graph launch: a CUDA graph, or 
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import torch
@@ -37,8 +38,8 @@ def _time(fn, device: str, min_s: float, warmup: int) -> float:
                 return (time.perf_counter() - t0) / n
 
 
-def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver: str = "semi_implicit",
-              realism: str = "ideal", blob: str = "merged", cpu_graph: bool = True) -> dict:
+def _point(mode: str, num_envs: int, device: str, solver: str, realism: str, blob: str, cpu_graph: bool):
+    """One measuring point built: (the step function, its row without the timing)."""
     from rsl_rl.models import MLPModel  # noqa: PLC0415 (defers rsl-rl and newton: argument errors come fast)
 
     from newton_servo.sim.env import ServoEnv  # noqa: PLC0415 (defers newton)
@@ -50,7 +51,8 @@ def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver:
     t_build = time.perf_counter()
     env = ServoEnv(cfg)
     build_s = time.perf_counter() - t_build
-    actions = (torch.rand(num_envs, 4, device=device) * 2 - 1) * 0.3
+    g = torch.Generator().manual_seed(0)  # every point of a run flies the same actions (the same scenes to draw)
+    actions = ((torch.rand(num_envs, 4, generator=g) * 2 - 1) * 0.3).to(device)
     actions[:, 0] += env.hover_action
     if mode == "physics":
         def fn():
@@ -68,16 +70,49 @@ def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver:
     else:
         def fn():
             env.step(actions)
-    sec = _time(fn, device, min_s, warmup=5)
-    return {"mode": mode, "realism": realism, "blob": blob, "num_envs": num_envs, "device": device, "solver": solver, "graph": env.graphed,
-            "step_ms": sec * 1e3, "env_steps_per_s": num_envs / sec, "build_s": build_s}
+    return fn, {"mode": mode, "realism": realism, "blob": blob, "num_envs": num_envs, "device": device,
+                "solver": solver, "graph": env.graphed, "build_s": build_s}
+
+
+def _timed(row: dict, sec: float) -> dict:
+    return {**row, "step_ms": sec * 1e3, "env_steps_per_s": row["num_envs"] / sec}
+
+
+def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver: str = "semi_implicit",
+              realism: str = "ideal", blob: str = "merged", cpu_graph: bool = True) -> dict:
+    fn, row = _point(mode, num_envs, device, solver, realism, blob, cpu_graph)
+    return _timed(row, _time(fn, device, min_s, warmup=5))
+
+
+def bench_side_by_side(points: list[dict], device: str, min_s: float = 2.0, chunk_s: float = 0.25) -> list[dict]:
+    """Several points (`bench_one`'s keyword arguments each) built side by side and stepped in turn, a chunk of
+    about `chunk_s` each, until each has run `min_s`: a shared machine's drift in speed (here up to 1.8x within
+    minutes) falls on all of them alike. A point's time a step is the median of its chunks' (a burst of slowness
+    that hits one chunk does not move it); `chunk_ms` keeps them all. One row per point, as `bench_one`'s."""
+    built = [_point(p["mode"], p["num_envs"], device, p.get("solver", "semi_implicit"), p.get("realism", "ideal"),
+                    p.get("blob", "merged"), p.get("cpu_graph", True)) for p in points]
+    chunk = [max(1, round(chunk_s / _time(fn, device, 0.05, warmup=5))) for fn, _ in built]
+    times, spent = [[] for _ in built], [0.0] * len(built)
+    while min(spent) < min_s:
+        for k, (fn, _) in enumerate(built):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            for _ in range(chunk[k]):
+                fn()
+            wp.synchronize_device(device)
+            dt = time.perf_counter() - t0
+            spent[k] += dt
+            times[k].append(dt / chunk[k])
+    return [{**_timed(row, statistics.median(times[k])), "chunk_ms": [t * 1e3 for t in times[k]]}
+            for k, (_, row) in enumerate(built)]
 
 
 def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver: str = "semi_implicit",
               raytrace_counts=None, progress=print, realisms=("ideal",), blobs=("merged",),
               cpu_graphs=(True,)) -> list[dict]:
-    """Every mode at its environment counts, under each realism preset and blob rule in turn, on a CPU with and
-    without its step graph as `cpu_graphs` says (side by side in one run)."""
+    """Every mode at its environment counts, under each realism preset and blob rule, on a CPU with and without its
+    step graph as `cpu_graphs` says. The points of one mode and count that differ only in those are measured side
+    by side (`bench_side_by_side`), so that their shares compare the code, not the machine's moment."""
     cuda = device.startswith("cuda")
     policy_counts = (GPU_NUM_ENVS,) if not counts else (min(counts),)  # the training size, unless counts were chosen
     counts = counts or (CUDA_COUNTS if cuda else CPU_COUNTS)
@@ -91,16 +126,20 @@ def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver:
         else:
             mode_counts = counts
         for n in mode_counts:
-            for realism in realisms:
-                for blob in blobs if mode != "physics" else ("merged",):
-                    for graph in cpu_graphs if not cuda else (True,):
-                        row = bench_one(mode, n, device, min_s=min_s, solver=solver, realism=realism, blob=blob,
-                                        cpu_graph=graph)
-                        rows.append(row)
-                        if progress:
-                            kernels = "" if row["graph"] else " (no graph)"
-                            progress(f"  {mode:>18} {realism:>9} {blob:>7} {n:>8} envs{kernels}: "
-                                     f"{row['env_steps_per_s']:>14,.0f} env-steps/s ({row['step_ms']:.3f} ms/step)")
+            group = [{"mode": mode, "num_envs": n, "solver": solver, "realism": realism, "blob": blob,
+                      "cpu_graph": graph}
+                     for realism in realisms for blob in (blobs if mode != "physics" else ("merged",))
+                     for graph in (cpu_graphs if not cuda else (True,))]
+            if len(group) == 1:
+                measured = [bench_one(device=device, min_s=min_s, **group[0])]
+            else:
+                measured = bench_side_by_side(group, device, min_s=min_s)
+            for row in measured:
+                rows.append(row)
+                if progress:
+                    kernels = "" if row["graph"] else " (no graph)"
+                    progress(f"  {mode:>18} {row['realism']:>9} {row['blob']:>7} {n:>8} envs{kernels}: "
+                             f"{row['env_steps_per_s']:>14,.0f} env-steps/s ({row['step_ms']:.3f} ms/step)")
     return rows
 
 

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_bench_runs_every_mode_and_records_its_settings(tmp_path, repo_root):
     out = tmp_path / "bench.json"
@@ -41,6 +43,36 @@ def test_bench_measures_blob_rules_side_by_side(tmp_path, repo_root):
     assert rows == [("physics", "merged"), ("rasterised", "merged"), ("rasterised", "nearest")]  # physics has no cue
     line = next(x for x in r.stdout.splitlines() if x.startswith("| rasterised | ideal | nearest | 8 |"))
     assert line.rstrip().endswith("% |")  # its share of merged's env-steps/s
+
+
+def test_side_by_side_points_share_the_machines_drift(monkeypatch):
+    """Two points stepped in turn on a machine that halves its speed part-way: their ratio stays the code's (2:1),
+    where one after the other it would not. A fake clock, advanced by the fake steps, keeps the test exact."""
+    from newton_servo.tools import bench
+
+    clock = {"t": 0.0}
+    calls = []
+
+    def point(mode, num_envs, device, solver, realism, blob, cpu_graph):
+        cost = {"merged": 1e-3, "nearest": 2e-3}[blob]
+
+        def fn():
+            calls.append(blob)
+            clock["t"] += cost * (1.0 if clock["t"] < 1.0 else 2.0)  # the machine slows down after 1 s
+
+        return fn, {"mode": mode, "num_envs": num_envs, "blob": blob, "graph": True}
+
+    monkeypatch.setattr(bench, "_point", point)
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: clock["t"])
+    rows = bench.bench_side_by_side([{"mode": "rasterised", "num_envs": 8, "blob": b} for b in ("merged", "nearest")],
+                                    "cpu", min_s=1.0, chunk_s=0.05)
+    merged, nearest = rows
+    assert [r["blob"] for r in rows] == ["merged", "nearest"]
+    assert nearest["env_steps_per_s"] / merged["env_steps_per_s"] == pytest.approx(0.5, rel=0.1)
+    switches = sum(a != b for a, b in zip(calls, calls[1:]))
+    assert switches > 10  # stepped in turn, not one after the other
+    assert merged["step_ms"] > 1.0  # it ran on both sides of the slowdown
+    assert clock["t"] < 2.0 * 1.0 + 1.0  # each point ran its min_s (and about no more)
 
 
 def test_bench_train_measures_whole_iterations_beside_the_environment(tmp_path, repo_root):
