@@ -102,7 +102,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=cfg.env.num_envs, horizon=cfg.apg.horizon,
                                                    edge_softness_px=cfg.apg.edge_softness_px,
                                                    crash_weight=cfg.apg.crash_weight),
-                            tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation)
+                            tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=cfg.apg.window_graph)
     actor = initial_actor(cfg)
     params = [torch.from_numpy(p).requires_grad_(True) for p in actor_parameters(actor)]
     optimizer = torch.optim.Adam(params, lr=cfg.apg.learning_rate)

@@ -23,12 +23,16 @@ from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import EPISODE_FIELDS, OBS_FULL_DIM
 from newton_servo.kernels.task import launch_reset_envs
 from newton_servo.rl.tape_mlp import TapeMLP
+from newton_servo.rl.window_graph import WindowGraphs
 
 
 class PolicyRollout(DiffRollout):
     """`horizon` policy steps of the actor (`hidden_dims`, `activation`) on the tape (module doc)."""
 
-    def __init__(self, env_cfg: EnvConfig, cfg: RolloutConfig, hidden_dims: tuple[int, ...], activation: str):
+    def __init__(self, env_cfg: EnvConfig, cfg: RolloutConfig, hidden_dims: tuple[int, ...], activation: str,
+                 window_graph: bool = False):
+        """`window_graph`: on a CPU, replay each full window as Warp CPU graphs (`newton_servo.rl.window_graph`):
+        the second `record()` records them, every later one replays them."""
         super().__init__(env_cfg, cfg)
         n, T, dev = cfg.num_envs, cfg.horizon, env_cfg.device
         if wp.get_device(dev).is_cuda:  # the layers' torch kernels on Warp's stream, in order with its launches
@@ -47,6 +51,9 @@ class PolicyRollout(DiffRollout):
         self._done = wp.zeros(n, dtype=float, device=dev)
         self.obs_end = z(n, OBS_FULL_DIM)
         """The observation at the window's end (on the tape: a critic's value of it back-propagates)."""
+        self.window_graph = bool(window_graph) and wp.get_device(dev).is_cpu
+        self._graphs: WindowGraphs | None = None
+        self._windows = 0
 
     # the actor's parameters, in torch's nn.Linear layout: [W0, b0, W1, b1, ...]
     def set_parameters(self, params: list[np.ndarray]) -> None:
@@ -66,20 +73,34 @@ class PolicyRollout(DiffRollout):
         self.episode_length[:] = 0
 
     def warm_up(self, seed: int) -> float:
-        """Compile and load every kernel of a window, forward, backward and `advance`, with the current parameters, and
-        then `start(seed)`: what follows is what would have followed `start(seed)` alone (tested), so a training time
-        limit counts training, not compilation. Returns the seconds it took."""
+        """Compile and load every kernel of a window, forward, backward and `advance`, with the current parameters
+        (with `window_graph`, a second window records the graphs), and then `start(seed)`: what follows is what would
+        have followed `start(seed)` alone (tested), so a training time limit counts training, not compilation or
+        recording. Returns the seconds it took."""
         t0 = time.perf_counter()
         self.start(seed)
-        tape = self.record()
-        tape.backward(loss=self.loss)
-        tape.zero()
-        self.advance()
+        for _ in range(2 if self.window_graph else 1):  # with `window_graph` the second records the graphs
+            tape = self.record()
+            tape.backward(loss=self.loss)
+            tape.zero()
+            self.advance()
         self.start(seed)
         for a in self.mlp.parameter_arrays():
             a.grad.zero_()
         wp.synchronize_device(self.env_cfg.device)
         return time.perf_counter() - t0
+
+    def record(self, horizon: int | None = None):
+        """The window on a tape (`DiffRollout.record`); with `window_graph`, from the second full window on, the
+        replayed graphs' stand-in for it (its `backward` and `zero` as the tape's)."""
+        if not self.window_graph or horizon not in (None, self.cfg.horizon):
+            return super().record(horizon)
+        self._windows += 1
+        if self._windows == 1:  # the first loads the kernels; the graphs record from the second
+            return super().record(horizon)
+        if self._graphs is None:
+            self._graphs = WindowGraphs(self)
+        return self._graphs.forward()
 
     def begin(self) -> None:
         """A window starts where the last one ended (`advance`): nothing to clear."""

@@ -18,6 +18,8 @@ from __future__ import annotations
 import torch
 import warp as wp
 
+from newton_servo.rl.window_graph import run_now
+
 ACTIVATIONS = ("identity", "elu", "tanh")
 """The activations the differentiable actor supports (rsl-rl's names)."""
 
@@ -47,9 +49,19 @@ class TapeMLP:
         tdev = self._w[0].device
         self._hidden = [[torch.zeros(n, d, device=tdev) for d in dims[1:-1]] for _ in inputs]
         """Each step's hidden activations y_k (kept for the backward pass)."""
+        self.run = run_now
+        """How the layers' torch work runs: now, or handed to a window graph being recorded."""
 
     def forward(self, t: int, tape: wp.Tape | None) -> wp.array:
-        """Step `t`'s output from its input; on `tape` (where given) its backward pass."""
+        """Step `t`'s output from its input; on `tape` (where given) its backward pass. Both go through `self.run`
+        (where a window's graph is being recorded, `newton_servo.rl.window_graph` cuts its graph there)."""
+        self.run(lambda: self._forward(t))
+        if tape is not None:
+            tape.record_func(lambda: self.run(lambda: self._backward(t)),
+                             [self.inputs[t], self.outputs[t], *self.weights, *self.biases])
+        return self.outputs[t]
+
+    def _forward(self, t: int) -> None:
         x, last = self._x[t], len(self._w) - 1
         with torch.no_grad():
             for k in range(last + 1):
@@ -58,9 +70,6 @@ class TapeMLP:
                 if k < last:
                     self._activate(y)
                 x = y
-        if tape is not None:
-            tape.record_func(lambda: self._backward(t), [self.inputs[t], self.outputs[t], *self.weights, *self.biases])
-        return self.outputs[t]
 
     def _activate(self, y: torch.Tensor) -> None:
         if self.activation == "elu":

@@ -155,6 +155,10 @@ class APGConfig:
     targets); < 0: to one bootstrapped return per window start."""
     critic_warmup: int = 10
     """SHAC: iterations whose actor step leaves the critic's value out (it is being fitted)."""
+    window_graph: bool = True
+    """On a CPU, replay each window's forward pass, backward pass and gradient clearing as Warp CPU graphs, the
+    actor's torch layers between them (`newton_servo.rl.window_graph`; the same results bit for bit): Python's cost
+    of each Warp launch is paid once, when the second window records them."""
 
 
 ALGORITHMS = ("ppo", "apg", "shac")
