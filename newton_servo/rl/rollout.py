@@ -13,7 +13,7 @@ returns and losses against a verbatim copy of rsl-rl's loop on the same seed), a
 - every later one is a single `graph.replay()`. What Python keeps between steps (the storage's step counter) is
   set after a replay as the body leaves it; the observations are the buffers the capture read and wrote.
 
-The graph is on only where asked (`ppo.cuda_graph_rollout`), on a single CUDA device, for MLP models with a Gaussian
+The graph is on by default (`ppo.cuda_graph_rollout`), on a single CUDA device, for MLP models with a Gaussian
 action distribution, without RND or symmetry; elsewhere `collect` is the body, eagerly. With the graph on, the actor
 samples as mean + std * N(0, 1) (`capture_safe_sampling`): torch.normal with tensor arguments checks std >= 0 on the
 host, a synchronisation that a capture refuses; the draw is the same distribution, from the same generator.

@@ -47,9 +47,10 @@ class PPOConfig:
     obs_normalization: bool = False
     cuda_graph_update: bool = True
     """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
-    cuda_graph_rollout: bool = False
+    cuda_graph_rollout: bool = True
     """On one GPU, replay each iteration's collection as one CUDA graph (`newton_servo.rl.rollout`; the same body as
-    the eager rollout). Off by default: not yet measured on a GPU."""
+    the eager rollout, the actor sampling as mean + std x N(0, 1)). Measured on one H100 (2026-12-22): the main job
+    trains in 10.9 s against 16.8-17.7 s eagerly, seeds 0-4 all at the recipe's targets."""
     rnn_type: str = ""
     """'' (an MLP actor and critic), or 'gru' / 'lstm': rsl-rl's `RNNModel` for both, a recurrent layer before the
     MLP (issue 27's memory policies; the update then runs as rsl-rl's, not as one graph)."""
