@@ -20,6 +20,19 @@ def rows_per_env(device, height: int) -> int:
     return height if wp.get_device(device).is_cuda else 1
 
 
+RASTER_THREADS = 1 << 21
+"""On a GPU, how many rasteriser threads a frame of every environment may take in all: one per image row while that
+is at most this many, else fewer an environment (at least 8), each drawing every R-th row of its region. Measured on
+one H200 (2026-12-22, `results/gpu_h200_2026-12-22_rows/`): at 262,144 environments 8 threads an environment ran
+97.0 M env-steps/s against 79.0-79.2 M with one a row (48) and 85.7 M with 4; at 4,096, one a row ran 21.9 M
+against 14.7 M with 8. Counts between are not measured."""
+
+
+def raster_threads(height: int, num_envs: int) -> int:
+    """Rasteriser threads per environment on a GPU (`RASTER_THREADS`)."""
+    return min(height, max(8, -(-RASTER_THREADS // max(num_envs, 1))))
+
+
 @wp.func
 def matches_target(rgba: wp.uint32, target_hue_deg: float, hue_tol_deg: float, min_chroma: float) -> bool:
     """Whether a packed 0xAABBGGRR pixel has the target's HSV hue (within tolerance) and enough chroma.

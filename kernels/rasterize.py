@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from newton_servo.kernels.cues import matches_target, rows_per_env
+from newton_servo.kernels.cues import matches_target, raster_threads
 
 PRIM_SPHERE = wp.constant(0)
 PRIM_BOX = wp.constant(1)
@@ -381,11 +381,13 @@ def launch_project_primitives(
 
 def launch_rasterize_primitives(
     cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color, env_mask, near_clip,
-    roi_full, roi, prim_cam, prim_bounds, color, depth, moments=None, target_hue_deg: float = 0.0, pcfg=None
+    roi_full, roi, prim_cam, prim_bounds, color, depth, moments=None, target_hue_deg: float = 0.0, pcfg=None,
+    threads: int | None = None
 ):
     """Launcher of `project_primitives` then `rasterize_rows`; `intrinsics`, `target_scale` and `target_color` are
     per environment (N,). With `moments` (zeroed here) the target's moments too, by `target_hue_deg` and the
-    `PerceptionConfig` `pcfg`'s colour test."""
+    `PerceptionConfig` `pcfg`'s colour test. Threads per environment: `raster_threads` on a GPU, one on a CPU
+    (`threads` sets it there, for tests)."""
     n, height, width = color.shape
     dev = color.device
     launch_project_primitives(cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color,
@@ -394,9 +396,10 @@ def launch_rasterize_primitives(
     if moments is not None:
         moments.zero_()
         hue_tol, chroma = float(pcfg.hue_tolerance_deg), float(pcfg.min_chroma)
+    per = raster_threads(height, n) if wp.get_device(dev).is_cuda else 1 if threads is None else threads
     wp.launch(
-        rasterize_rows, dim=(n, rows_per_env(dev, height)),
-        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip),
-                rows_per_env(dev, height), float(target_hue_deg), hue_tol, chroma],
+        rasterize_rows, dim=(n, per),
+        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip), per,
+                float(target_hue_deg), hue_tol, chroma],
         outputs=[color, depth, moments], device=dev,
     )

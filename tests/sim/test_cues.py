@@ -153,3 +153,43 @@ def test_the_one_pass_frame_and_cue_equal_the_two_kernels(tmp_path, blob):
     assert (counts > 0).mean() > 0.5  # the target is in view most of the time
     if blob != "merged":
         assert max(step[5].max() for step in fused) >= 2  # somewhere the mask had two components
+
+
+def test_several_rasteriser_threads_an_environment_draw_the_same_frame(tmp_path, monkeypatch):
+    """A GPU at large counts gives each environment fewer threads than rows (`raster_threads`), each drawing every
+    R-th row of the region: the frame is the one-thread frame bit for bit, the moments its sums in another order."""
+    import functools
+
+    import torch
+
+    import newton_servo.sim.perception as perception
+    from newton_servo.kernels.cues import raster_threads
+
+    assert raster_threads(48, 4096) == 48 and raster_threads(48, 262144) == 8 and raster_threads(48, 1 << 22) == 8
+    assert raster_threads(48, 65536) == 32
+    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
+                              color=(0.5, 0.5, 0.5))
+    scene = _scene_with(tmp_path, "occluded.usda", distractors=(occluder,))
+    original = perception.launch_rasterize_primitives
+
+    def run(threads: int):
+        monkeypatch.setattr(perception, "launch_rasterize_primitives", functools.partial(original, threads=threads))
+        env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False})
+        p = env.perception
+        g = torch.Generator().manual_seed(4)
+        out = []
+        for _ in range(20):
+            a = (torch.rand(24, 4, generator=g) * 2 - 1) * 0.2
+            a[:, 0] += env.hover_action
+            env.step(a)
+            out.append((p.color.numpy().copy(), p.depth.numpy().copy(), p.pixel_count.numpy().copy(),
+                        p.cue.numpy().copy()))
+        return out
+
+    one, three = run(1), run(3)
+    for (c1, d1, n1, q1), (c3, d3, n3, q3) in zip(one, three, strict=True):
+        np.testing.assert_array_equal(c1, c3)
+        np.testing.assert_array_equal(d1, d3)
+        np.testing.assert_array_equal(n1, n3)
+        np.testing.assert_allclose(q1, q3, rtol=1e-5, atol=1e-6)
+    assert (np.stack([s[2] for s in one]) > 0).mean() > 0.5
