@@ -386,8 +386,8 @@ def launch_rasterize_primitives(
 ):
     """Launcher of `project_primitives` then `rasterize_rows`; `intrinsics`, `target_scale` and `target_color` are
     per environment (N,). With `moments` (zeroed here) the target's moments too, by `target_hue_deg` and the
-    `PerceptionConfig` `pcfg`'s colour test. Threads per environment: `raster_threads` on a GPU, one on a CPU
-    (`threads` sets it there, for tests)."""
+    `PerceptionConfig` `pcfg`'s colour test. Threads per environment: `threads`, else `raster_threads` on a GPU and
+    one on a CPU."""
     n, height, width = color.shape
     dev = color.device
     launch_project_primitives(cam_xform_w, intrinsics, body_q, bodies_per_world, prims, target_scale, target_color,
@@ -396,10 +396,11 @@ def launch_rasterize_primitives(
     if moments is not None:
         moments.zero_()
         hue_tol, chroma = float(pcfg.hue_tolerance_deg), float(pcfg.min_chroma)
-    per = raster_threads(height, n) if wp.get_device(dev).is_cuda else 1 if threads is None else threads
+    if threads is None:
+        threads = raster_threads(height, n) if wp.get_device(dev).is_cuda else 1
     wp.launch(
-        rasterize_rows, dim=(n, per),
-        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip), per,
+        rasterize_rows, dim=(n, threads),
+        inputs=[intrinsics, prims.kind, prim_cam, prim_bounds, roi, env_mask, float(near_clip), threads,
                 float(target_hue_deg), hue_tol, chroma],
         outputs=[color, depth, moments], device=dev,
     )

@@ -99,7 +99,7 @@ class PolicyRollout(DiffRollout):
         if self._windows == 1:  # the first loads the kernels; the graphs record from the second
             return super().record(horizon)
         if self._graphs is None:
-            self._graphs = WindowGraphs(self)
+            self._graphs = WindowGraphs(self, super().record)
         return self._graphs.forward()
 
     def begin(self) -> None:

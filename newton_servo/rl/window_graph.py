@@ -13,6 +13,7 @@ arrays in the same order; `tests/rl/test_window_graph.py`).
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import contextmanager
 
 import warp as wp
 
@@ -73,27 +74,31 @@ class SegmentedGraph:
 
 class WindowGraphs:
     """A `PolicyRollout`'s window as three segmented graphs: `forward()` returns this object, whose `backward` and
-    `zero` stand in for the `wp.Tape` the eager `record` returns. The first forward records the tape (kept: its
-    launches name the same arrays every window); the first backward and zero record theirs."""
+    `zero` stand in for the `wp.Tape` the eager `record` returns. The first forward records the tape (`record_tape`,
+    the rollout's eager record; the tape is kept: its launches name the same arrays every window); the first
+    backward and zero record theirs."""
 
-    def __init__(self, rollout):
-        self.rollout = rollout
+    def __init__(self, rollout, record_tape: Callable[[], wp.Tape]):
+        self.rollout, self._record_tape = rollout, record_tape
         dev = rollout.env_cfg.device
         self._forward, self._backward, self._zero = SegmentedGraph(dev), SegmentedGraph(dev), SegmentedGraph(dev)
         self.tape: wp.Tape | None = None
 
+    @contextmanager
+    def _layers_cut(self, graph: SegmentedGraph):
+        """The actor's torch layers handed to `graph` (cut there) while it records."""
+        self.rollout.mlp.run = graph
+        try:
+            yield
+        finally:
+            self.rollout.mlp.run = run_now
+
     def forward(self) -> WindowGraphs:
-        r = self.rollout
         if self.tape is not None:
             self._forward.replay()
             return self
-        self.tape = wp.Tape()
-        r.tape, r.mlp.run = self.tape, self._forward
-        try:
-            with self.tape:
-                self._forward.record(r.forward)
-        finally:
-            r.tape, r.mlp.run = None, run_now
+        with self._layers_cut(self._forward):
+            self._forward.record(lambda: setattr(self, "tape", self._record_tape()))
         return self
 
     def backward(self, loss: wp.array, grads: dict | None = None) -> None:
@@ -105,12 +110,8 @@ class WindowGraphs:
         if self._backward.recorded:
             self._backward.replay()
             return
-        r = self.rollout
-        r.mlp.run = self._backward
-        try:
+        with self._layers_cut(self._backward):
             self._backward.record(lambda: self.tape.backward(loss=loss))
-        finally:
-            r.mlp.run = run_now
 
     def zero(self) -> None:
         """Every gradient the tape touched set to zero (`wp.Tape.zero`)."""
