@@ -7,9 +7,11 @@ root is its first pixel in raster order), built in parallel:
 
 1. `label_row_runs`: each row's runs (neighbouring mask pixels whose depths differ by at most the step) point to
    their first pixel; the rest of the ROI is -1.
-2. `join_row_above`: each mask pixel joins its NW, N and NE neighbours that are near in depth (not those its W
-   neighbour in the same run joined, being near W's depth too), with Playne and Hawick's lock-free union (atomic
-   min on the larger root; retried where another thread linked it first).
+2. `join_row_above`: each mask pixel joins its NW, N and NE neighbours that are near in depth, with Playne and
+   Hawick's lock-free union (atomic min on the larger root; retried where another thread linked it first), except
+   where a chain of joins made elsewhere already links the two: a neighbour its W neighbour in the same run joined
+   (being near W's depth too), N where p joins NW and N is in NW's run, NE where p is linked to N and NE is in N's
+   run. Inside a region only the ends of its runs join, one or two unions a run instead of one a pixel.
 3. `count_row_roots`, `number_components`, `code_roots`: the roots of each row counted, numbered in raster order
    over the rows (a prefix sum per environment), and each root's label set to its component's code, -(k + 2) (k at
    most `MAX_BLOBS`: components past the kept ones share one code and are left out).
@@ -133,21 +135,29 @@ def join_row_above(
             if labels[env, p] < 0:  # a pixel's mask membership never changes here (unions relink roots only)
                 continue
             z = depth[env, j, i]
-            # W in p's run joined its own N and NE (p's NW and N) where they are near W's depth: p need not
+            # A join is left out where a chain already links p to that neighbour (module doc): W in p's run joined
+            # its own N and NE (p's NW and N) where near W's depth; an upper neighbour in the run of one p is linked
+            # to (NW for N, N for NE) is linked through that run.
             w_run = bool(False)
             z_w = float(0.0)
+            nw = bool(False)
             if i > box[0]:
                 w_run = near_above(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
                 z_w = depth[env, j, i - 1]
-                if near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m):
-                    if not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
-                        unite(labels, env, p, p - width - 1)
-            if near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m):
-                if not (w_run and wp.abs(depth[env, j - 1, i] - z_w) <= depth_step_m):
+                nw = near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m)
+                if nw and not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
+                    unite(labels, env, p, p - width - 1)
+            z_n = depth[env, j - 1, i]
+            n = near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
+            if n:
+                by_w = w_run and wp.abs(z_n - z_w) <= depth_step_m
+                by_nw = nw and wp.abs(z_n - depth[env, j - 1, i - 1]) <= depth_step_m
+                if not (by_w or by_nw):
                     unite(labels, env, p, p - width)
             if i < box[2]:
                 if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
-                    unite(labels, env, p, p - width + 1)
+                    if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
+                        unite(labels, env, p, p - width + 1)
 
 
 @wp.kernel
@@ -276,12 +286,13 @@ def choose_target_blob(
 
 def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool,
                                       cam_xform_w, body_q, bodies_per_world: int, target_body: int, labels, blobs,
-                                      rows, track, track_held, moments, blob_count) -> None:
+                                      rows, track, track_held, moments, blob_count, threads: int | None = None) -> None:
     """Launcher of the row kernels, in order (module doc); `rows` is (N, H + 1) int32 scratch, the rest as
-    `launch_select_target_blob`'s."""
+    `launch_select_target_blob`'s; `threads` per environment, each taking every `threads`-th row (else one a row on
+    a GPU, one an environment on a CPU)."""
     n, height, width = color.shape
     dev = color.device
-    per = rows_per_env(dev, height)
+    per = min(height, int(threads)) if threads else rows_per_env(dev, height)
     step = depth_step(pcfg)
     wp.launch(label_row_runs, dim=(n, per),
               inputs=[color, depth, roi, env_mask, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
@@ -301,14 +312,14 @@ def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, t
 
 def launch_select_blob(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool, cam_xform_w,
                        body_q, bodies_per_world: int, target_body: int, labels, blobs, rows, track, track_held,
-                       moments, blob_count, by_rows: bool | None = None) -> None:
-    """The blob rule's cue moments: by rows (`launch_select_target_blob_by_rows`) on a GPU, one thread per
-    environment (`launch_select_target_blob`) on a CPU; `by_rows` picks either anywhere."""
+                       moments, blob_count, by_rows: bool | None = None, threads: int | None = None) -> None:
+    """The blob rule's cue moments: by rows (`launch_select_target_blob_by_rows`, `threads` per environment) on a
+    GPU, one thread per environment (`launch_select_target_blob`) on a CPU; `by_rows` picks either anywhere."""
     if by_rows is None:
         by_rows = wp.get_device(color.device).is_cuda
     common = (color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh, cam_xform_w, body_q,
               bodies_per_world, target_body, labels, blobs)
     if by_rows:
-        launch_select_target_blob_by_rows(*common, rows, track, track_held, moments, blob_count)
+        launch_select_target_blob_by_rows(*common, rows, track, track_held, moments, blob_count, threads)
     else:
         launch_select_target_blob(*common, track, track_held, moments, blob_count)

@@ -50,7 +50,8 @@ class GraphedPPO(PPO):
 
     def __init__(self, *args, graph_update: bool = True, optimizer: str = "adam", **kwargs):
         super().__init__(*args, optimizer=optimizer, **kwargs)
-        self.graph_update = bool(graph_update) and self.graph_supported(optimizer) and str(self.device).startswith("cuda")
+        self.graph_update = (bool(graph_update) and self.graph_supported(optimizer)
+                             and str(self.device).startswith("cuda"))
         self._graph: torch.cuda.CUDAGraph | None = None
         self._warmed_up = False
         self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
@@ -59,7 +60,7 @@ class GraphedPPO(PPO):
         captured update reads it); None: the constant `entropy_coef`, as rsl-rl's update."""
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
-                                              capturable=True, foreach=True)
+                                              capturable=True, fused=True)
         elif self.symmetry is None and not self.normalize_advantage_per_mini_batch:  # rsl-rl's eager update
             self.storage.mini_batch_generator = partial(gathered_once, self.storage)
 
@@ -122,33 +123,32 @@ class GraphedPPO(PPO):
     def update_body(self) -> None:
         """Every epoch and mini-batch of rsl-rl's PPO update, with no host synchronisation.
 
-        Reads the permutation and the advantages from `self._perm` and `self._adv` (`stage_inputs`), leaves the summed (value, surrogate, entropy) losses in
-        `self._sums`; the learning rate lives in `self._lr` (the optimiser's lr on CUDA).
+        Reads the permutation and the advantages from `self._perm` and `self._adv` (`stage_inputs`), leaves the summed
+        (value, surrogate, entropy) losses in `self._sums`; the learning rate lives in `self._lr` (the optimiser's lr
+        on CUDA).
         """
         self._prepare_static()
         st = self.storage
-        observations = st.observations.flatten(0, 1)
-        actions = st.actions.flatten(0, 1)
-        values_old = st.values.flatten(0, 1)
-        returns = st.returns.flatten(0, 1)
-        old_log_prob = st.actions_log_prob.flatten(0, 1)
-        advantages = self._adv.flatten(0, 1)
-        old_params = tuple(p.flatten(0, 1) for p in st.distribution_params)
+        perm = self._perm  # every sample gathered once, in the permutation's order; a mini-batch is a slice of it
+        observations = st.observations.flatten(0, 1)[perm]
+        actions = st.actions.flatten(0, 1)[perm]
+        values_old = st.values.flatten(0, 1)[perm]
+        returns = st.returns.flatten(0, 1)[perm]
+        old_log_prob = st.actions_log_prob.flatten(0, 1)[perm]
+        advantages = self._adv.flatten(0, 1)[perm]
+        old_params = tuple(p.flatten(0, 1)[perm] for p in st.distribution_params)
         self._sums.zero_()
         mb = self._mb
+        adaptive = self.desired_kl is not None and self.schedule == "adaptive"
+        ent = self.entropy_coef if self._entropy_coef is None else self._entropy_coef
         for _ in range(self.num_learning_epochs):
             for i in range(self.num_mini_batches):
-                idx = self._perm[i * mb:(i + 1) * mb]
-                obs = observations[idx]
-                # the actor's forward pass without its sample (torch.normal checks std on the host: no capture)
-                self.actor.distribution.update(self.actor.mlp(self.actor.get_latent(obs)))
-                log_prob = self.actor.get_output_log_prob(actions[idx])
-                values = self.critic(obs)
-                dist_params = self.actor.output_distribution_params
-                entropy = self.actor.output_entropy
-                if self.desired_kl is not None and self.schedule == "adaptive":
+                idx = slice(i * mb, (i + 1) * mb)
+                loss, value_loss, surrogate_loss, entropy_mean, kl_mean = self.mini_batch_losses(
+                    observations[idx], actions[idx], values_old[idx], returns[idx], old_log_prob[idx],
+                    advantages[idx], tuple(p[idx] for p in old_params), ent)
+                if adaptive:
                     with torch.no_grad():
-                        kl_mean = self.actor.get_kl_divergence(tuple(p[idx] for p in old_params), dist_params).mean()
                         lr = self._lr
                         down = torch.clamp(lr / 1.5, min=1e-5)
                         up = torch.clamp(lr * 1.5, max=1e-2)
@@ -156,21 +156,6 @@ class GraphedPPO(PPO):
                                              torch.where((kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0), up, lr))
                         lr.copy_(new_lr)
                         self._set_lr()
-                adv = torch.squeeze(advantages[idx])
-                ratio = torch.exp(log_prob - torch.squeeze(old_log_prob[idx]))
-                surrogate = -adv * ratio
-                surrogate_clipped = -adv * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
-                surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
-                ret = returns[idx]
-                if self.use_clipped_value_loss:
-                    v_old = values_old[idx]
-                    value_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
-                    value_loss = torch.max((values - ret).pow(2), (value_clipped - ret).pow(2)).mean()
-                else:
-                    value_loss = (ret - values).pow(2).mean()
-                entropy_mean = entropy.mean()
-                ent = self.entropy_coef if self._entropy_coef is None else self._entropy_coef
-                loss = surrogate_loss + self.value_loss_coef * value_loss - ent * entropy_mean
                 self.optimizer.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
@@ -178,6 +163,31 @@ class GraphedPPO(PPO):
                 self.optimizer.step()
                 with torch.no_grad():
                     self._sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy_mean.detach()])
+
+    def mini_batch_losses(self, obs, actions, values_old, returns, old_log_prob, advantages, old_params, ent):
+        """rsl-rl's PPO losses of one mini-batch: (loss, value loss, surrogate loss, mean entropy, mean KL from the
+        rollout's policy, or None without the adaptive schedule); `ent` the entropy bonus's weight."""
+        # the actor's forward pass without its sample (torch.normal checks std on the host: no capture)
+        self.actor.distribution.update(self.actor.mlp(self.actor.get_latent(obs)))
+        log_prob = self.actor.get_output_log_prob(actions)
+        values = self.critic(obs)
+        kl_mean = None
+        if self.desired_kl is not None and self.schedule == "adaptive":
+            with torch.no_grad():
+                kl_mean = self.actor.get_kl_divergence(old_params, self.actor.output_distribution_params).mean()
+        adv = torch.squeeze(advantages)
+        ratio = torch.exp(log_prob - torch.squeeze(old_log_prob))
+        surrogate = -adv * ratio
+        surrogate_clipped = -adv * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+        surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+        if self.use_clipped_value_loss:
+            value_clipped = values_old + (values - values_old).clamp(-self.clip_param, self.clip_param)
+            value_loss = torch.max((values - returns).pow(2), (value_clipped - returns).pow(2)).mean()
+        else:
+            value_loss = (returns - values).pow(2).mean()
+        entropy_mean = self.actor.output_entropy.mean()
+        loss = surrogate_loss + self.value_loss_coef * value_loss - ent * entropy_mean
+        return loss, value_loss, surrogate_loss, entropy_mean, kl_mean
 
     def set_learning_rate(self, value: float) -> None:
         """The learning rate the next update starts from (the device tensor the captured update reads)."""
@@ -222,7 +232,8 @@ class GraphedPPO(PPO):
         step counts, so that a run trained on a GPU resumes on a CPU and the other way round."""
         saved = super().save()
         opt = saved["optimizer_state_dict"]
-        opt["param_groups"] = [{**g, "lr": float(g["lr"]), "capturable": False, "foreach": None} for g in opt["param_groups"]]
+        opt["param_groups"] = [{**g, "lr": float(g["lr"]), "capturable": False, "foreach": None, "fused": None}
+                               for g in opt["param_groups"]]
         opt["state"] = {k: {n: (v.detach().to("cpu", torch.float32) if n == "step" else v) for n, v in s.items()}
                         for k, s in opt["state"].items()}
         return saved
@@ -234,7 +245,7 @@ class GraphedPPO(PPO):
         if self.graph_update:
             self._lr.fill_(float(self.learning_rate))
             for group in self.optimizer.param_groups:
-                group["capturable"], group["foreach"] = True, True
+                group["capturable"], group["foreach"], group["fused"] = True, None, True
                 for p in group["params"]:
                     state = self.optimizer.state.get(p, {})
                     if "step" in state:

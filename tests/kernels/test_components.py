@@ -30,10 +30,11 @@ def _targets(n, target_px=None, z=2.0, k=(20.0, 20.0, W / 2, H / 2)):
 
 class Tracker:
     """The blob rule over a sequence of frames of n environments, its state kept between them; `by_rows`: the row
-    kernels (a GPU's) instead of one thread per environment (a CPU's)."""
+    kernels (a GPU's) instead of one thread per environment (a CPU's), with `threads` per environment if given."""
 
-    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), by_rows=False, **pcfg):
+    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), by_rows=False, threads=None, **pcfg):
         self.n, self.k, self.cfg, self.by_rows = n, k, PerceptionConfig(blob=rule, **pcfg), by_rows
+        self.threads = threads
         self.labels = wp.zeros((n, H * W), dtype=wp.int32)
         self.rows = wp.zeros((n, H + 1), dtype=wp.int32)
         self.blobs = wp.zeros((n, MAX_BLOBS), dtype=wp.vec4)
@@ -51,13 +52,13 @@ class Tracker:
                            wp.array(roi, dtype=wp.vec4i), wp.empty(0, dtype=wp.int32),
                            wp.array(np.tile(np.array(self.k, np.float32), (n, 1)), dtype=wp.vec4), 0.0, self.cfg, fresh,
                            cam, body_q, 1, 0, self.labels, self.blobs, self.rows, self.track, self.held, self.moments,
-                           self.count, by_rows=self.by_rows)
+                           self.count, by_rows=self.by_rows, threads=self.threads)
         return {"moments": self.moments.numpy(), "count": self.count.numpy(), "blobs": self.blobs.numpy(),
                 "track": self.track.numpy()}
 
 
-def _run(mask, depth, roi, rule, by_rows=False, **pcfg):
-    return Tracker(mask.shape[0], rule, by_rows=by_rows, **pcfg)(mask, depth, roi)
+def _run(mask, depth, roi, rule, by_rows=False, threads=None, **pcfg):
+    return Tracker(mask.shape[0], rule, by_rows=by_rows, threads=threads, **pcfg)(mask, depth, roi)
 
 
 def _components(mask, depth, step=None):
@@ -88,12 +89,14 @@ def _components(mask, depth, step=None):
     return [m for _, m in sorted(comps, key=lambda t: t[0])]
 
 
-@pytest.mark.parametrize("by_rows", [False, True], ids=["per-env", "by-rows"])
+@pytest.mark.parametrize("by_rows,threads", [(False, None), (True, None), (True, 3)],
+                         ids=["per-env", "by-rows", "by-rows-3-threads"])
 @pytest.mark.parametrize("kind,density,step", [("random", 0.15, None), ("random", 0.35, None), ("random", 0.55, None),
                                                ("grid", 0.8, None), ("random", 0.55, 0.3), ("random", 0.8, 0.3)])
-def test_components_match_scipy_label_with_8_connectivity(kind, density, step, by_rows):
+def test_components_match_scipy_label_with_8_connectivity(kind, density, step, by_rows, threads):
     """Without a depth step, scipy's 8-connected labels; with one, a search that joins only neighbours whose depths
-    are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part)."""
+    are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part). With 3 threads an
+    environment the row kernels join rows out of raster order (each thread every third row), as a GPU's may."""
     rng = np.random.default_rng(int(density * 100))
     n = 40
     mask = rng.random((n, H, W)) < density
@@ -106,7 +109,7 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step, b
         depth = (1.0 + 0.25 * rng.integers(0, 3, (n, H, W)) + rng.uniform(-0.02, 0.02, (n, H, W))).astype(np.float32)
     roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32)
     roi[n // 2:] = [3, 2, 12, 9]  # the second half: a ROI inside the frame (nothing outside it counts)
-    got = _run(mask, depth, roi, "largest", by_rows, blob_depth_step_m=step)
+    got = _run(mask, depth, roi, "largest", by_rows, threads, blob_depth_step_m=step)
     for e in range(n):
         x0, y0, x1, y1 = roi[e]
         sub = np.zeros_like(mask[e])
