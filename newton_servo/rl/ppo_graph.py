@@ -48,7 +48,8 @@ def gathered_once(storage: RolloutStorage, num_mini_batches: int,
 class GraphedPPO(PPO):
     """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else."""
 
-    def __init__(self, *args, graph_update: bool = True, optimizer: str = "adam", **kwargs):
+    def __init__(self, *args, graph_update: bool = True, compile_update: bool = False, optimizer: str = "adam",
+                 **kwargs):
         super().__init__(*args, optimizer=optimizer, **kwargs)
         self.graph_update = (bool(graph_update) and self.graph_supported(optimizer)
                              and str(self.device).startswith("cuda"))
@@ -58,11 +59,19 @@ class GraphedPPO(PPO):
         self._entropy_coef: torch.Tensor | None = None
         """The entropy bonus's weight as a device tensor once `set_entropy_coef` changes it (an annealed bonus: the
         captured update reads it); None: the constant `entropy_coef`, as rsl-rl's update."""
+        self.compile_update = bool(compile_update) and self.graph_update
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, fused=True)
+            if self.compile_update:
+                self.compile_losses()
         elif self.symmetry is None and not self.normalize_advantage_per_mini_batch:  # rsl-rl's eager update
             self.storage.mini_batch_generator = partial(gathered_once, self.storage)
+
+    def compile_losses(self) -> None:
+        """The mini-batch losses through `torch.compile` (compiled at the first update, the eager warm-up, so the
+        captured graph replays the compiled kernels); on any device, for a test."""
+        self.mini_batch_losses = torch.compile(self.mini_batch_losses, dynamic=False)
 
     def graph_supported(self, optimizer: str) -> bool:
         """Whether this configuration is one the captured update covers."""
@@ -82,7 +91,13 @@ class GraphedPPO(PPO):
             side = torch.cuda.Stream(device=self.device)
             side.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(side):
-                self.update_body()
+                try:
+                    self.update_body()
+                except Exception as exc:
+                    if not self.compile_update:
+                        raise
+                    raise RuntimeError(f"compiling the PPO update failed ({type(exc).__name__}: {exc}); train without "
+                                       "it: --set ppo.compile_update=false") from exc
             torch.cuda.current_stream(self.device).wait_stream(side)
         else:
             torch.cuda.synchronize(self.device)
