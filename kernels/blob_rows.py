@@ -1,6 +1,7 @@
 """The mask's components by rows (issue 27 on a GPU): `select_target_blob`'s labels, numbering, moments and selection
-in kernels of one thread per image row of each environment, for a GPU, where one thread per environment walking its
-ROI serially leaves the device idle (4,096 environments are 128 warps).
+in kernels of one thread per image row of each environment (at large counts fewer, each taking every R-th row, by the
+rasteriser's rule), for a GPU, where one thread per environment walking its ROI serially leaves the device idle
+(4,096 environments are 128 warps).
 
 The same union-find as `newton_servo.kernels.components` (roots are each set's smallest pixel index, so a component's
 root is its first pixel in raster order), built in parallel:
@@ -35,7 +36,7 @@ from newton_servo.kernels.components import (
     find_root,
     launch_select_target_blob,
 )
-from newton_servo.kernels.cues import matches_target, rows_per_env
+from newton_servo.kernels.cues import matches_target, raster_threads
 
 
 @wp.func
@@ -288,11 +289,16 @@ def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, t
                                       cam_xform_w, body_q, bodies_per_world: int, target_body: int, labels, blobs,
                                       rows, track, track_held, moments, blob_count, threads: int | None = None) -> None:
     """Launcher of the row kernels, in order (module doc); `rows` is (N, H + 1) int32 scratch, the rest as
-    `launch_select_target_blob`'s; `threads` per environment, each taking every `threads`-th row (else one a row on
-    a GPU, one an environment on a CPU)."""
+    `launch_select_target_blob`'s; `threads` per environment, each taking every `threads`-th row, else the
+    rasteriser's rule on a GPU (`raster_threads`: at 262,144 environments on one H200 8 threads an environment ran
+    `nearest` at 45.6 M env-steps/s against 41.7-41.8 M with one a row, 46.3 M with 16; at 4,096 one a row was best,
+    8.1-8.2 M against 7.1 M with 16) and one an environment on a CPU."""
     n, height, width = color.shape
     dev = color.device
-    per = min(height, int(threads)) if threads else rows_per_env(dev, height)
+    if threads:
+        per = min(height, int(threads))
+    else:
+        per = raster_threads(height, n) if wp.get_device(dev).is_cuda else 1
     step = depth_step(pcfg)
     wp.launch(label_row_runs, dim=(n, per),
               inputs=[color, depth, roi, env_mask, float(target_hue_deg), float(pcfg.hue_tolerance_deg),

@@ -20,12 +20,14 @@ def rows_per_env(device, height: int) -> int:
     return height if wp.get_device(device).is_cuda else 1
 
 
-RASTER_THREADS = 1 << 21
+RASTER_THREADS = 1 << 20
 """On a GPU, how many rasteriser threads a frame of every environment may take in all: one per image row while that
 is at most this many, else fewer an environment (at least 8), each drawing every R-th row of its region. Measured on
-one H200 (2026-12-22, `results/gpu_h200_2026-12-22_rows/`): at 262,144 environments 8 threads an environment ran
-97.0 M env-steps/s against 79.0-79.2 M with one a row (48) and 85.7 M with 4; at 4,096, one a row ran 21.9 M
-against 14.7 M with 8. Counts between are not measured."""
+one H200 (2026-12-22, R forced per run, `merged`; `results/gpu_h200_2026-12-22_rows/` and `_join/rrows.json`): at
+262,144 environments 8 threads an environment ran 97.0 M env-steps/s against 79.0-79.2 M with one a row (48) and
+85.7 M with 4; at 65,536, 16 ran 84.2 M against 78.7 M with 32, 73.9 M with 48 and 72.4 M with 8; at 16,384 and
+4,096 one a row stays best (52.7-52.9 M against 52.1 M with 32 and 48.4 M with 16; 21.9 M against 14.7 M with 8).
+This limit gives the best measured R at each of those counts; counts between are not measured."""
 
 
 def raster_threads(height: int, num_envs: int) -> int:

@@ -12,7 +12,14 @@ rsl-rl's mathematics and its storage, and changes only how the update runs on CU
 - the mini-batch permutation is drawn outside the graph into a fixed buffer (one per update, the same
   for every epoch, as rsl-rl's generator);
 - the first update runs eagerly on a side stream (CUDA graph warm-up), the second is captured, and every
-  later one is a single `graph.replay()`.
+  later one is a single `graph.replay()`;
+- fewer kernels: each sample is gathered once per update (one index a storage tensor with the whole permutation;
+  a mini-batch is then a slice of it: the same samples in the same order as per-mini-batch gathers), and Adam is
+  torch's fused kernel (two launches a step for all parameters, where the multi-tensor one takes about fifteen).
+  Measured on one H100 (2026-12-22, `results/gpu_h100_2026-12-22_update/`): the update 19.7 ms against 22.6 ms,
+  the iteration at 4,096 environments 20.4 against 23.3 ms. The mini-batch losses through `torch.compile` ran the
+  update in 15.1 ms, but their captured replay did not give the eager update's losses and compiling took ~2 s at
+  the first update even from TorchInductor's cache (the main job's 407 updates gained nothing): not used.
 
 On a CPU, under torchrun, or with anything the graph does not cover (recurrent models, RND, symmetry,
 mixed precision, per-mini-batch advantage normalisation, an optimiser other than Adam) it is rsl-rl's
@@ -48,8 +55,7 @@ def gathered_once(storage: RolloutStorage, num_mini_batches: int,
 class GraphedPPO(PPO):
     """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else."""
 
-    def __init__(self, *args, graph_update: bool = True, compile_update: bool = False, optimizer: str = "adam",
-                 **kwargs):
+    def __init__(self, *args, graph_update: bool = True, optimizer: str = "adam", **kwargs):
         super().__init__(*args, optimizer=optimizer, **kwargs)
         self.graph_update = (bool(graph_update) and self.graph_supported(optimizer)
                              and str(self.device).startswith("cuda"))
@@ -59,19 +65,11 @@ class GraphedPPO(PPO):
         self._entropy_coef: torch.Tensor | None = None
         """The entropy bonus's weight as a device tensor once `set_entropy_coef` changes it (an annealed bonus: the
         captured update reads it); None: the constant `entropy_coef`, as rsl-rl's update."""
-        self.compile_update = bool(compile_update) and self.graph_update
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, fused=True)
-            if self.compile_update:
-                self.compile_losses()
         elif self.symmetry is None and not self.normalize_advantage_per_mini_batch:  # rsl-rl's eager update
             self.storage.mini_batch_generator = partial(gathered_once, self.storage)
-
-    def compile_losses(self) -> None:
-        """The mini-batch losses through `torch.compile` (compiled at the first update, the eager warm-up, so the
-        captured graph replays the compiled kernels); on any device, for a test."""
-        self.mini_batch_losses = torch.compile(self.mini_batch_losses, dynamic=False)
 
     def graph_supported(self, optimizer: str) -> bool:
         """Whether this configuration is one the captured update covers."""
@@ -91,13 +89,7 @@ class GraphedPPO(PPO):
             side = torch.cuda.Stream(device=self.device)
             side.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(side):
-                try:
-                    self.update_body()
-                except Exception as exc:
-                    if not self.compile_update:
-                        raise
-                    raise RuntimeError(f"compiling the PPO update failed ({type(exc).__name__}: {exc}); train without "
-                                       "it: --set ppo.compile_update=false") from exc
+                self.update_body()
             torch.cuda.current_stream(self.device).wait_stream(side)
         else:
             torch.cuda.synchronize(self.device)

@@ -47,10 +47,6 @@ class PPOConfig:
     obs_normalization: bool = False
     cuda_graph_update: bool = True
     """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
-    compile_update: bool = False
-    """With the graphed update (`cuda_graph_update`, one GPU), the mini-batch losses compiled by `torch.compile`
-    (TorchInductor's fused kernels inside the graph; needs Triton). Compiling costs seconds at the first update,
-    fewer with TorchInductor's cache of an earlier run (README, 'Training in seconds')."""
     cuda_graph_rollout: bool = True
     """On one GPU, replay each iteration's collection as one CUDA graph (`newton_servo.rl.rollout`; the same body as
     the eager rollout, the actor sampling as mean + std x N(0, 1)). Measured on one H100 (2026-12-22): the main job
@@ -109,7 +105,6 @@ class PPOConfig:
             "critic": model(self.critic_hidden_dims),
             "algorithm": {
                 "class_name": "newton_servo.rl.ppo_graph:GraphedPPO", "graph_update": self.cuda_graph_update,
-                "compile_update": self.compile_update,
                 "learning_rate": self.learning_rate, "schedule": self.schedule,
                 "desired_kl": self.desired_kl, "num_learning_epochs": self.num_learning_epochs,
                 "num_mini_batches": self.num_mini_batches, "gamma": self.gamma, "lam": self.lam,

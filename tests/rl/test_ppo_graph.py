@@ -85,26 +85,6 @@ def test_update_body_matches_rsl_rl_update_on_cpu():
     assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))  # the updates did change the networks
 
 
-def test_the_compiled_losses_give_the_eager_update():
-    """`compile_update`'s losses (TorchInductor, here its CPU code): two updates equal the eager body's."""
-    eager, compiled = _build(GraphedPPO, "cpu"), _build(GraphedPPO, "cpu")
-    compiled.compile_losses()
-    for it in range(2):
-        _fill_alike((eager, compiled), it)
-        losses = []
-        for alg in (eager, compiled):
-            torch.manual_seed(7 + it)
-            alg.stage_inputs(torch.randperm(NUM_ENVS * STEPS))
-            alg.set_learning_rate(alg.learning_rate)
-            alg.update_body()
-            losses.append(alg.finish_update())
-        for k in ("value", "surrogate", "entropy"):
-            assert losses[1][k] == pytest.approx(losses[0][k], rel=1e-4, abs=1e-6), k
-        assert compiled.learning_rate == pytest.approx(eager.learning_rate, rel=1e-5)
-        torch.testing.assert_close(_params(compiled), _params(eager), rtol=1e-4, atol=1e-6)
-    assert not torch.equal(_params(eager), _params(_build(PPO, "cpu")))
-
-
 def test_the_eager_update_gathering_once_is_rsl_rls_bit_for_bit():
     ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu")
     assert ours.storage.mini_batch_generator.func is gathered_once
@@ -154,11 +134,9 @@ def test_checkpoint_is_device_neutral():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-@pytest.mark.parametrize("compiled", [False, True], ids=["eager-losses", "compiled-losses"])
-def test_cuda_graph_replays_the_eager_update(compiled):
+def test_cuda_graph_replays_the_eager_update():
     eager = _build(GraphedPPO, "cuda:0", graph_update=False)
-    graphed = _build(GraphedPPO, "cuda:0", compile_update=compiled)
-    assert graphed.compile_update == compiled
+    graphed = _build(GraphedPPO, "cuda:0")
     assert graphed.graph_update and not eager.graph_update
     for it in range(4):  # 0: warm-up (eager), 1: capture + replay, 2-3: replays
         _fill_alike((eager, graphed), it)

@@ -166,7 +166,7 @@ def test_several_rasteriser_threads_an_environment_draw_the_same_frame(tmp_path,
     from newton_servo.kernels.cues import raster_threads
 
     assert raster_threads(48, 4096) == 48 and raster_threads(48, 262144) == 8 and raster_threads(48, 1 << 22) == 8
-    assert raster_threads(48, 65536) == 32
+    assert raster_threads(48, 65536) == 16 and raster_threads(48, 16384) == 48
     occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
                               color=(0.5, 0.5, 0.5))
     scene = _scene_with(tmp_path, "occluded.usda", distractors=(occluder,))
