@@ -53,12 +53,21 @@ def gathered_once(storage: RolloutStorage, num_mini_batches: int,
 
 
 class GraphedPPO(PPO):
-    """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else."""
+    """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else, or on a CPU with
+    `compile_update` the same update body as the graph's, its mini-batch losses compiled by `torch.compile`."""
 
-    def __init__(self, *args, graph_update: bool = True, optimizer: str = "adam", **kwargs):
+    def __init__(self, *args, graph_update: bool = True, compile_update: bool = False, optimizer: str = "adam",
+                 **kwargs):
         super().__init__(*args, optimizer=optimizer, **kwargs)
-        self.graph_update = (bool(graph_update) and self.graph_supported(optimizer)
-                             and str(self.device).startswith("cuda"))
+        cuda = str(self.device).startswith("cuda")
+        self.graph_update = bool(graph_update) and self.graph_supported(optimizer) and cuda
+        if compile_update and cuda:
+            raise ValueError("ppo.compile_update is for a CPU update: on CUDA the compiled losses' graph replay did "
+                             "not match the eager update (README, 'Training in seconds')")
+        if compile_update and not self.graph_supported(optimizer):
+            raise ValueError("ppo.compile_update covers the MLP actor and critic with Adam and nothing else "
+                             "(no recurrent models, RND, symmetry, mixed precision or torchrun)")
+        self.compile_update = bool(compile_update)
         self._graph: torch.cuda.CUDAGraph | None = None
         self._warmed_up = False
         self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
@@ -68,6 +77,8 @@ class GraphedPPO(PPO):
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, fused=True)
+        elif self.compile_update:
+            self.mini_batch_losses = torch.compile(self.mini_batch_losses, dynamic=False)
         elif self.symmetry is None and not self.normalize_advantage_per_mini_batch:  # rsl-rl's eager update
             self.storage.mini_batch_generator = partial(gathered_once, self.storage)
 
@@ -80,6 +91,17 @@ class GraphedPPO(PPO):
     # -- the update -----------------------------------------------------------------------------------
 
     def update(self) -> dict[str, float]:
+        if self.compile_update:  # on a CPU: the graph's body, eagerly, with the compiled losses
+            self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))  # rsl-rl's one draw
+            try:
+                self.update_body()
+            except Exception as exc:
+                if self._warmed_up:
+                    raise
+                raise RuntimeError(f"compiling the PPO update failed ({type(exc).__name__}: {exc}); train without "
+                                   "it: --set ppo.compile_update=false") from exc
+            self._warmed_up = True
+            return self.finish_update()
         if not self.graph_update:
             return super().update()
         self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))
@@ -204,12 +226,13 @@ class GraphedPPO(PPO):
 
     def set_entropy_coef(self, value: float) -> None:
         """The entropy bonus's weight of the next update (an annealed bonus); on CUDA a device tensor the captured
-        update reads (the graph is rebuilt once, when the tensor first replaces the constant)."""
+        update reads (the graph is rebuilt once, when the tensor first replaces the constant), and a tensor for the
+        compiled losses (a changing constant would recompile them)."""
         self.entropy_coef = float(value)
-        if self.graph_update:
+        if self.graph_update or self.compile_update:
             if self._entropy_coef is None:
                 self._entropy_coef = torch.tensor(float(value), dtype=torch.float32, device=self.device)
-                self._graph, self._warmed_up = None, False
+                self._graph, self._warmed_up = None, self._warmed_up and self.compile_update
             self._entropy_coef.fill_(float(value))
 
     @property
@@ -249,6 +272,9 @@ class GraphedPPO(PPO):
         """rsl-rl's load; on CUDA the optimiser is made capturable again and the graph is rebuilt on the next
         update (its state tensors are new)."""
         result = super().load(loaded_dict, load_cfg, strict)
+        if self.compile_update:
+            self._lr.fill_(float(self.learning_rate))
+            self._set_lr()
         if self.graph_update:
             self._lr.fill_(float(self.learning_rate))
             for group in self.optimizer.param_groups:

@@ -85,6 +85,42 @@ def test_update_body_matches_rsl_rl_update_on_cpu():
     assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))  # the updates did change the networks
 
 
+def test_the_compiled_cpu_update_gives_rsl_rls_update():
+    """`compile_update` on a CPU (the graph's update body, its losses through TorchInductor's C++): three updates, and
+    an entropy weight changed between them (a tensor, not a recompile), give rsl-rl's losses, learning rate and
+    networks; a checkpoint of it resumes."""
+    ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu", compile_update=True)
+    assert ours.compile_update and not ours.graph_update
+    for it in range(3):
+        if it == 2:
+            ref.entropy_coef = 0.01
+            ours.set_entropy_coef(0.01)
+        _fill_alike((ref, ours), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        torch.manual_seed(7 + it)
+        losses = ours.update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
+        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-4, atol=1e-6)
+    assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))
+    other = _build(GraphedPPO, "cpu", compile_update=True)
+    other.load(copy.deepcopy(ours.save()), None, strict=True)
+    assert other.learning_rate == ours.learning_rate and torch.equal(_params(other), _params(ours))
+
+
+def test_compile_update_is_refused_where_the_update_body_does_not_cover_the_configuration():
+    with pytest.raises(ValueError, match="compile_update"):
+        _build(GraphedPPO, "cpu", compile_update=True, normalize_advantage_per_mini_batch=True)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_compile_update_is_refused_on_cuda():
+    with pytest.raises(ValueError, match="compile_update"):
+        _build(GraphedPPO, "cuda:0", compile_update=True)
+
+
 def test_the_eager_update_gathering_once_is_rsl_rls_bit_for_bit():
     ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu")
     assert ours.storage.mini_batch_generator.func is gathered_once
