@@ -202,11 +202,16 @@ class TrainConfig:
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+            raise ConfigError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
         if self.policy_selection not in SELECTIONS:
-            raise ValueError(f"policy_selection must be one of {', '.join(SELECTIONS)}, got {self.policy_selection!r}")
+            raise ConfigError(f"policy_selection must be one of {', '.join(SELECTIONS)}, got {self.policy_selection!r}")
         if self.selection_window < 1:
-            raise ValueError(f"selection_window must be >= 1 iteration, got {self.selection_window}")
+            raise ConfigError(f"selection_window must be >= 1 iteration, got {self.selection_window}")
+        if self.ppo.compile_update and str(self.env.device).startswith("cuda"):
+            raise ConfigError("ppo.compile_update is for a CPU's update (on CUDA its graph replay did not match the "
+                              "eager update); train without it on a GPU")
+        if self.ppo.compile_update and self.ppo.rnn_type:
+            raise ConfigError(f"ppo.compile_update covers MLP models, not ppo.rnn_type={self.ppo.rnn_type!r}")
 
     @property
     def steps_per_iteration(self) -> int:

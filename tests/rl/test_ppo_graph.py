@@ -115,6 +115,17 @@ def test_compile_update_is_refused_where_the_update_body_does_not_cover_the_conf
         _build(GraphedPPO, "cpu", compile_update=True, normalize_advantage_per_mini_batch=True)
 
 
+def test_a_training_config_with_compile_update_on_cuda_or_a_recurrent_model_is_refused_by_name():
+    from newton_servo.config import ConfigError, EnvConfig
+    from newton_servo.rl.train_config import PPOConfig, TrainConfig
+
+    with pytest.raises(ConfigError, match="compile_update"):
+        TrainConfig(env=EnvConfig(device="cuda:0"), ppo=PPOConfig(compile_update=True))
+    with pytest.raises(ConfigError, match="rnn_type"):
+        TrainConfig(ppo=PPOConfig(compile_update=True, rnn_type="gru"))
+    assert TrainConfig(ppo=PPOConfig(compile_update=True)).ppo.compile_update
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_compile_update_is_refused_on_cuda():
     with pytest.raises(ValueError, match="compile_update"):
