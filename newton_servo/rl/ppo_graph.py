@@ -32,7 +32,6 @@ that the eager update is rsl-rl's bit for bit.
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Iterator
 from functools import partial
 from itertools import chain
@@ -101,9 +100,6 @@ class GraphedPPO(PPO):
                     raise
                 raise RuntimeError(f"compiling the PPO update failed ({type(exc).__name__}: {exc}); train without "
                                    "it: --set ppo.compile_update=false") from exc
-            if not self._warmed_up:  # compiling left many objects that Python's collector would scan again and again
-                gc.collect()
-                gc.freeze()
             self._warmed_up = True
             return self.finish_update()
         if not self.graph_update:
