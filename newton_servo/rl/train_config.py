@@ -49,9 +49,10 @@ class PPOConfig:
     """On one GPU, replay the whole PPO update as a CUDA graph (`GraphedPPO`; same mathematics as rsl-rl's)."""
     compile_update: bool = False
     """On a CPU, the update's mini-batch losses (the actor's and critic's forward and backward passes with them)
-    compiled by `torch.compile` (TorchInductor's C++; a compiler must be installed): measured 167 ms against 234-244
-    ms an update at 1,024 environments on the 2-core CPU, for 11-19 s of compiling at the first update (README,
-    'Training in seconds'). Refused on CUDA, where the compiled losses' graph replay did not match the eager update."""
+    compiled by `torch.compile` (TorchInductor's C++; a compiler must be installed). On the 2-core CPU the main job
+    trained in 160.5 s against 192.4 s eagerly with TorchInductor's cache of an earlier run, but in 223.1 s when it
+    compiled cold (README, 'Training in seconds'). Refused on CUDA, where the compiled losses' graph replay did not
+    match the eager update."""
     cuda_graph_rollout: bool = True
     """On one GPU, replay each iteration's collection as one CUDA graph (`newton_servo.rl.rollout`; the same body as
     the eager rollout, the actor sampling as mean + std x N(0, 1)). Measured on one H100 (2026-12-22): the main job
