@@ -120,6 +120,7 @@ def accumulate_servo_loss(
     consts: TaskConsts,
     scale: float,
     crash_weight: float,
+    depth_pull: float,
     alive_in: wp.array[float],
     # outputs
     alive_out: wp.array[float],
@@ -136,7 +137,11 @@ def accumulate_servo_loss(
     end the drone, still simulated, earns none of the positive terms and pays crash_weight times the most they give
     per step, times 1 + its distance beyond the bounds / `CRASH_LENGTH_M` (height, and the up axis' world z), into
     the height term's column: a cost of crashing whose gradient leads back into the bounds and, through the
-    dynamics, away from the actions that left them. With 0 the reward is SPEC 4's, crash or not."""
+    dynamics, away from the actions that left them. With 0 the reward is SPEC 4's, crash or not.
+
+    `depth_pull` > 0 adds to the loss alone (not to `reward` or `terms`) depth_pull * visibility * |depth - d*| per
+    second: a pull towards the set distance whose gradient does not fade with the error, as SPEC 4's exp(-|e|) term's
+    does (at 3 m its slope is a twentieth of that at 0)."""
     env = wp.tid()
     h = pos_w[env][2]
     speed = wp.length(lin_vel_b[env])
@@ -184,7 +189,10 @@ def accumulate_servo_loss(
     wp.atomic_add(terms, env, 4, t4)
     r = t0 + t1 + t2 + t3 + t4
     reward[env] = r
-    wp.atomic_add(loss, 0, -scale * r)
+    pull = 0.0
+    if depth_pull > 0.0 and wp.isfinite(depth_err * vis):
+        pull = depth_pull * vis * wp.sqrt(depth_err * depth_err + 1.0e-4) * dt
+    wp.atomic_add(loss, 0, -scale * (r - pull))
 
 
 def launch_compute_analytic_cue(cam_xform_w, target_pos_w, intrinsics, radius: float, width: int, height: int,
@@ -205,9 +213,10 @@ def launch_compute_servo_action(body: dict, cue, cue_prev, has_prev: float, gain
               outputs=[action], device=action.device)
 
 
-def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, alive_in, alive_out,
-                                 reward, loss, terms) -> None:
+def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, depth_pull: float,
+                                 alive_in, alive_out, reward, loss, terms) -> None:
     """Launcher of `accumulate_servo_loss`; `body` holds the body-state arrays by name."""
     wp.launch(accumulate_servo_loss, dim=cue.shape[0],
               inputs=[body["pos_w"], body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, consts, scale,
-                      float(crash_weight), alive_in], outputs=[alive_out, reward, loss, terms], device=cue.device)
+                      float(crash_weight), float(depth_pull), alive_in],
+              outputs=[alive_out, reward, loss, terms], device=cue.device)

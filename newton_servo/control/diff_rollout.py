@@ -49,6 +49,9 @@ class RolloutConfig:
     """Width of the logistic ramp of the soft visibility at the image borders [px]."""
     crash_weight: float = 0.0
     """The cost of a crash in the loss (`newton_servo.kernels.diff.accumulate_servo_loss`); 0: SPEC 4's reward."""
+    depth_pull: float = 0.0
+    """A pull towards the set distance in the loss alone, per m of depth error per second (the same kernel's); 0:
+    none."""
 
 
 class DiffRollout:
@@ -115,6 +118,13 @@ class DiffRollout:
             self.realism.on_reset(scratch[4], self.rng)
             self.realism.prepare(np.zeros(n, dtype=np.int64), scratch[4], self.rng)
 
+    def set_task(self, task: TaskParams) -> None:
+        """The task parameters (a curriculum's) that the next resets draw from and the action processing reads, in
+        place (a recorded window graph reads the same array)."""
+        c = self.env_cfg
+        wp.copy(self.params, wp.array([make_runtime_params(task, c.conditions, c.sim.policy_dt_s)],
+                                      dtype=RuntimeParams, device=c.device))
+
     def set_initial(self, body_q: np.ndarray, body_qd: np.ndarray) -> None:
         self.states[0].body_q.assign(body_q)
         self.states[0].body_qd.assign(body_qd)
@@ -157,6 +167,7 @@ class DiffRollout:
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
+                                         self.cfg.depth_pull,
                                          self.alive[t], self.alive[t + 1], self.rewards[t], self.loss, self.terms)
         self.end(T)
 

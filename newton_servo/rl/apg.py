@@ -1,5 +1,5 @@
 """Analytic policy gradients (`train.py --algorithm apg`, issue 29): the actor learns by back-propagating the servo
-reward through the differentiable rollout, on the final (hard) task.
+reward through the differentiable rollout, on the final (hard) task, or (`apg.curriculum`) on the run's curriculum.
 
 Each iteration runs one window of `apg.horizon` policy steps of every environment on a `wp.Tape`
 (`PolicyRollout`: XPBD, the analytic cue, the reward's terms), takes the gradient of the window's mean return with
@@ -27,6 +27,7 @@ from newton_servo.control.diff_rollout import RolloutConfig
 from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import OBS_FULL_DIM
 from newton_servo.rl.critic import Critic, lambda_returns
+from newton_servo.rl.curriculum import CurriculumConfig, task_params
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.export import export_actor
 from newton_servo.rl.selection import BEST, window_score
@@ -57,6 +58,8 @@ def apg_supported(cfg: TrainConfig) -> None:
     for ok, message in ((a.horizon >= 1, f"apg.horizon must be at least 1, got {a.horizon}"),
                         (a.learning_rate >= 0, f"apg.learning_rate must be >= 0, got {a.learning_rate}"),
                         (0.0 <= a.ema_decay < 1.0, f"apg.ema_decay must be in [0, 1), got {a.ema_decay}"),
+                        (a.depth_pull >= 0.0, f"apg.depth_pull must be >= 0, got {a.depth_pull}"),
+                        (a.exploration_std >= 0.0, f"apg.exploration_std must be >= 0, got {a.exploration_std}"),
                         (0.0 <= a.final_lr_fraction <= 1.0,
                          f"apg.final_lr_fraction must be in [0, 1], got {a.final_lr_fraction}")):
         if not ok:
@@ -99,10 +102,12 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     if (run_dir / "config.json").exists():
         raise RunError(f"{run_dir} already holds a run; choose another --run-dir")
     env_cfg = dataclasses.replace(cfg.env, task=TaskParams())
+    curriculum = cfg.curriculum if cfg.apg.curriculum else None
     rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=cfg.env.num_envs, horizon=cfg.apg.horizon,
                                                    edge_softness_px=cfg.apg.edge_softness_px,
-                                                   crash_weight=cfg.apg.crash_weight),
-                            tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=cfg.apg.window_graph)
+                                                   crash_weight=cfg.apg.crash_weight, depth_pull=cfg.apg.depth_pull),
+                            tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=cfg.apg.window_graph,
+                            exploration_std=cfg.apg.exploration_std)
     actor = initial_actor(cfg)
     params = [torch.from_numpy(p).requires_grad_(True) for p in actor_parameters(actor)]
     optimizer = torch.optim.Adam(params, lr=cfg.apg.learning_rate)
@@ -117,6 +122,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     critic = Critic(OBS_FULL_DIM, tuple(a.critic_hidden_dims), a.critic_learning_rate, cfg.seed) \
         if cfg.algorithm == "shac" else None
     discount = a.gamma ** a.horizon
+    if curriculum is not None:  # the first episodes are drawn on the curriculum's easy end
+        rollout.set_task(task_params(curriculum, _task_progress(curriculum, 0.0)))
     warm_s = rollout.warm_up(cfg.seed)  # (the kernels compiled and loaded outside the clock; ends in start(seed))
     if not quiet:
         print(f"[newton-servo] {cfg.algorithm}: kernels compiled and loaded, one window run, in {warm_s:.1f} s "
@@ -124,7 +131,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     total, history, t0 = cfg.total_iterations, [], time.time()
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")
-    best = BestWindows(cfg.selection_window) if cfg.policy_selection == "best" else None
+    best = BestWindows(cfg.selection_window, curriculum is not None) if cfg.policy_selection == "best" else None
+    p_task = _task_progress(curriculum, 0.0)
     for it in range(1, total + 1):
         t_start = time.time()
         rollout.set_parameters([p.detach().numpy() for p in params])
@@ -160,11 +168,16 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         for group in optimizer.param_groups:  # the linear decay (`apg.final_lr_fraction`)
             group["lr"] = a.learning_rate * (1.0 - (1.0 - a.final_lr_fraction) * min(progress, 1.0))
         running += window_return
+        window_progress = p_task
+        if curriculum is not None:  # the episodes drawn from here on (the next resets) at the new progress
+            p_task = _task_progress(curriculum, progress)
+            rollout.set_task(task_params(curriculum, p_task))
         done = rollout.advance()
         episode_returns.extend(running[done].tolist())
         running[done] = 0.0
         wall = time.time() - t0
         history.append({"iteration": it, "wall_s": round(wall, 3), "env_steps": it * cfg.steps_per_iteration,
+                        "progress": window_progress,
                         "collect_s": t_forward - t_start, "learn_s": time.time() - t_forward,
                         "window_return": float(window_return.mean()), "grad_norm": grad_norm,
                         "grad_finite": int(finite), "episodes_done": int(done.sum()), "critic_loss": critic_loss,
@@ -195,17 +208,27 @@ class BestWindows:
     `window` iterations (the differentiable model's own measure; no evaluation episode is spent), saved as
     `model_best.pt` whenever the score beats the best so far, as PPO's `BestPolicy` does with its episode reward."""
 
-    def __init__(self, window: int):
+    def __init__(self, window: int, curriculum: bool = False):
+        """`curriculum`: score only windows on its hard end (progress 1), as PPO's selection does."""
         self.window, self.score, self.iteration, self.params = int(window), -np.inf, 0, None
+        self.curriculum = bool(curriculum)
 
     def offer(self, history: list[dict], average, actor, meta: dict, run_dir: pathlib.Path, it: int) -> None:
-        score = window_score(history, self.window, "window_return", curriculum=False)  # (trained on the final task)
+        score = window_score(history, self.window, "window_return", curriculum=self.curriculum)
         if score is None or score <= self.score:
             return
         self.score, self.iteration, self.params = score, it, [m.numpy().copy() for m in average]
         load_parameters(actor, self.params)
         selection = {"iteration": it, "score": score, "window": self.window, "key": "window_return"}
         _save(actor, dict(meta, selection=selection), run_dir, it, path=run_dir / BEST)
+
+
+def _task_progress(curriculum: CurriculumConfig | None, fraction: float) -> float:
+    """The curriculum's p after `fraction` of the run (of its iterations, or of its time limit where that is further
+    on): its linear ramp over `ramp_fraction`, as PPO's; 1 without a curriculum or for Direct."""
+    if curriculum is None or curriculum.kind == "direct":
+        return 1.0
+    return min(1.0, max(0.0, fraction / curriculum.ramp_fraction))
 
 
 def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple[dict, np.ndarray, np.ndarray]:

@@ -7,6 +7,11 @@ of `newton_servo.rl.tape_mlp`), then the environment's action processing (clip a
 where the last one ended (the states, the smoothed action); `advance` carries them over and re-draws the environments
 whose episode ended (a crash by the environment's bounds in any step of the window, or the episode's length), as the
 environment's reset does.
+
+With `exploration_std` > 0 the actor is SHAC's Gaussian one, reparameterised: each step's action is the layers'
+output plus noise of that std, drawn for the whole window before it (off the tape, from a stream of its own, so the
+resets' draws are those of a run without it), so the gradient flows through the mean and the window replays as
+graphs unchanged. An evaluation flies the mean.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import warp as wp
 
 from newton_servo.config import EnvConfig
 from newton_servo.control.diff_rollout import DiffRollout, RolloutConfig
-from newton_servo.kernels.policy_net import launch_compute_policy_obs
+from newton_servo.kernels.policy_net import launch_add_action_noise, launch_compute_policy_obs, launch_draw_action_noise
 from newton_servo.kernels.records import EPISODE_FIELDS, OBS_FULL_DIM
 from newton_servo.kernels.task import launch_reset_envs
 from newton_servo.rl.tape_mlp import TapeMLP
@@ -30,9 +35,10 @@ class PolicyRollout(DiffRollout):
     """`horizon` policy steps of the actor (`hidden_dims`, `activation`) on the tape (module doc)."""
 
     def __init__(self, env_cfg: EnvConfig, cfg: RolloutConfig, hidden_dims: tuple[int, ...], activation: str,
-                 window_graph: bool = False):
+                 window_graph: bool = False, exploration_std: float = 0.0):
         """`window_graph`: on a CPU, replay each full window as Warp CPU graphs (`newton_servo.rl.window_graph`):
-        the second `record()` records them, every later one replays them."""
+        the second `record()` records them, every later one replays them. `exploration_std`: the std of the
+        Gaussian added to every raw action in training windows (module doc); 0: the deterministic actor."""
         super().__init__(env_cfg, cfg)
         n, T, dev = cfg.num_envs, cfg.horizon, env_cfg.device
         if wp.get_device(dev).is_cuda:  # the layers' torch kernels on Warp's stream, in order with its launches
@@ -54,6 +60,13 @@ class PolicyRollout(DiffRollout):
         self.window_graph = bool(window_graph) and wp.get_device(dev).is_cpu
         self._graphs: WindowGraphs | None = None
         self._windows = 0
+        self.exploration_std = float(exploration_std)
+        if self.exploration_std < 0.0:
+            raise ValueError(f"exploration_std must be >= 0, got {exploration_std}")
+        self.noise = wp.zeros((T, n, 4), dtype=float, device=dev)
+        """The window's exploration noise, (T, N, 4), drawn before it (`start`, `advance`)."""
+        self.noisy = [z(n, 4) for _ in range(T)] if self.exploration_std > 0.0 else []
+        self._noise_rng = wp.zeros(n, dtype=wp.uint32, device=dev)
 
     # the actor's parameters, in torch's nn.Linear layout: [W0, b0, W1, b1, ...]
     def set_parameters(self, params: list[np.ndarray]) -> None:
@@ -71,6 +84,14 @@ class PolicyRollout(DiffRollout):
         self.reset(seed)
         self.smoothed[0].zero_()
         self.episode_length[:] = 0
+        if self.exploration_std > 0.0:
+            ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xE4A1])  # (not the resets' stream)
+            self._noise_rng.assign(ss.generate_state(self.cfg.num_envs, dtype=np.uint32))
+            self._draw_noise()
+
+    def _draw_noise(self) -> None:
+        if self.exploration_std > 0.0:
+            launch_draw_action_noise(self.exploration_std, self._noise_rng, self.noise)
 
     def warm_up(self, seed: int) -> float:
         """Compile and load every kernel of a window, forward, backward and `advance`, with the current parameters
@@ -111,7 +132,15 @@ class PolicyRollout(DiffRollout):
         if self.realism is not None:  # what the vehicle senses of them (latency, camera rate, noise)
             body, cue = self.realism.sense(t, body, self.cue_rows)
         launch_compute_policy_obs(body, cue, self.obs[t])
-        return self.mlp.forward(t, self.tape)
+        mean = self.mlp.forward(t, self.tape)
+        if self.exploration_std == 0.0:
+            return mean
+        launch_add_action_noise(mean, self.noise, t, self.noisy[t])
+        return self.noisy[t]
+
+    def actions_taken(self, t: int) -> np.ndarray:
+        """(N, 4) step `t`'s raw action in the last window: the actor's output, plus its exploration noise."""
+        return (self.noisy[t] if self.exploration_std > 0.0 else self.mlp.outputs[t]).numpy().copy()
 
     def end(self, horizon: int) -> None:
         """The observation at the window's end, on the tape (`obs_end`)."""
@@ -151,4 +180,5 @@ class PolicyRollout(DiffRollout):
             self.episode_length[done] = 0
         if self.realism is not None:
             self.realism.prepare(self.episode_length, self._mask, self.rng)
+        self._draw_noise()
         return done

@@ -151,6 +151,11 @@ class APGConfig:
     """From a crash to its window's end the drone forfeits the reward's positive terms and pays this times their most
     per step, growing with its distance beyond the bounds (`newton_servo.kernels.diff.accumulate_servo_loss`): the
     termination's lost return as a cost with a gradient. 0: SPEC 4's reward, crash or not."""
+    depth_pull: float = 0.0
+    """A term of the training loss alone, this times |depth - d*| per second where the target is seen
+    (`newton_servo.kernels.diff.accumulate_servo_loss`): a pull to the set distance that SPEC 4's depth term, whose
+    slope fades as exp(-|error|), gives little of from afar. The windows' returns, the critic's targets and every
+    evaluation are SPEC 4's reward. 0: none."""
     gamma: float = 0.99
     """SHAC: the discount of the critic's value at a window's end (gamma^horizon weighs it in the actor's loss)."""
     critic_hidden_dims: tuple[int, ...] = (64, 64)
@@ -163,6 +168,15 @@ class APGConfig:
     targets); < 0: to one bootstrapped return per window start."""
     critic_warmup: int = 10
     """SHAC: iterations whose actor step leaves the critic's value out (it is being fitted)."""
+    curriculum: bool = False
+    """Draw the episodes from the run's curriculum (`--curriculum`, SPEC 5) as PPO does, its progress p ramping over
+    the run's iterations or its time limit, whichever is further on (so a time-limited run's schedule follows the
+    clock, not bit for bit reproducible); `policy_selection = 'best'` then scores windows on the hard end only.
+    False: the final (hard) task throughout."""
+    exploration_std: float = 0.0
+    """The std of a Gaussian added to the actor's raw actions in training windows (SHAC's stochastic actor,
+    reparameterised: drawn before each window, the gradient through the mean; `newton_servo.rl.diff_policy`); the
+    checkpoints, exports and evaluations act with the mean. 0: the deterministic actor."""
     window_graph: bool = True
     """On a CPU, replay each window's forward pass, backward pass and gradient clearing as Warp CPU graphs, the
     actor's torch layers between them (`newton_servo.rl.window_graph`; the same results bit for bit): Python's cost

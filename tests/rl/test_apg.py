@@ -64,10 +64,13 @@ def test_the_actor_layers_and_their_gradients_match_numpy(act):
     assert not mlp.weights[0].grad.numpy().any()
 
 
-def test_the_policy_gradient_matches_finite_differences():
+@pytest.mark.parametrize("exploration,pull", [(0.0, 0.0), (0.1, 0.5)])
+def test_the_policy_gradient_matches_finite_differences(exploration, pull):
     """16 policy steps of 8 environments: the tape's directional derivative of the loss along 6 random unit
-    directions of the actor's parameters equals the central difference (float32, step 1e-2)."""
-    rollout = PolicyRollout(EnvConfig(num_envs=8), RolloutConfig(num_envs=8, horizon=16), (64, 64), "elu")
+    directions of the actor's parameters equals the central difference (float32, step 1e-2); with exploration noise,
+    the same draw on both sides (a window's noise is a fixed draw, the gradient the mean's), and a depth pull."""
+    rollout = PolicyRollout(EnvConfig(num_envs=8), RolloutConfig(num_envs=8, horizon=16, depth_pull=pull), (64, 64),
+                            "elu", exploration_std=exploration)
     rng = np.random.default_rng(0)
     start = actor_parameters(initial_actor(TrainConfig()))
     p0 = [p + 0.05 * rng.normal(size=p.shape).astype(np.float32) for p in start]
@@ -96,6 +99,102 @@ def test_the_policy_gradient_matches_finite_differences():
         assert abs(analytic - fd) <= 0.02 * abs(fd) + 1e-4, (analytic, fd)
         compared += abs(fd) > 1e-3
     assert compared >= 3  # most directions move the loss
+
+
+def test_the_depth_pull_is_in_the_loss_alone():
+    """`depth_pull`: the window's rewards and terms are SPEC 4's as without it; its loss is theirs plus the pull's
+    mean over environments of depth_pull * visibility * |depth - d*| * dt summed over the steps (the cue's depth)."""
+    n, T, pull = 8, 12, 0.7
+    params = actor_parameters(initial_actor(TrainConfig()))
+    cfg = EnvConfig(num_envs=n)
+
+    def window(w: float):
+        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=n, horizon=T, depth_pull=w), (64, 64), "elu")
+        rollout.set_parameters(params)
+        rollout.start(6)
+        rollout.forward()
+        cues = np.stack([rollout.cue[t + 1].numpy().astype(np.float64) for t in range(T)])  # (T, n, 4)
+        return (float(rollout.loss.numpy()[0]), rollout.terms.numpy().copy(),
+                np.stack([r.numpy() for r in rollout.rewards]), cues)
+
+    base, pulled = window(0.0), window(pull)
+    np.testing.assert_array_equal(base[1], pulled[1])
+    np.testing.assert_array_equal(base[2], pulled[2])
+    cues, dt = base[3], cfg.sim.policy_dt_s
+    err = cues[..., 2] * cfg.perception.depth_range_m - cfg.reward.desired_depth_m
+    want = (pull * cues[..., 3] * np.sqrt(err ** 2 + 1e-4) * dt).sum(axis=0).mean()
+    assert want > 1e-3  # the targets are seen and off the set distance
+    assert pulled[0] - base[0] == pytest.approx(want, rel=1e-4)
+
+
+def test_exploration_adds_each_window_its_own_gaussian_to_the_actors_mean():
+    """With `exploration_std` each step's action is the actor's output on that step's observation (NumPy's MLP) plus
+    the window's drawn noise, of the std asked; the next window draws anew, and a start from the same seed draws the
+    same again; a rollout without exploration acts with the mean."""
+    n, T, std = 16, 8, 0.3
+    params = actor_parameters(initial_actor(TrainConfig()))
+    rng = np.random.default_rng(1)
+    params = [p + 0.1 * rng.normal(size=p.shape).astype(np.float32) for p in params]
+    W0, b0, W1, b1, W2, b2 = (p.astype(np.float64) for p in params)
+    elu = ACTS["elu"][0]
+
+    def mean(obs):
+        return elu(elu(obs @ W0.T + b0) @ W1.T + b1) @ W2.T + b2
+
+    def window(rollout):
+        rollout.record()
+        return [(rollout.obs[t].numpy().astype(np.float64), rollout.actions_taken(t)) for t in range(T)], \
+            rollout.noise.numpy().copy()
+
+    rollout = PolicyRollout(EnvConfig(num_envs=n), RolloutConfig(num_envs=n, horizon=T), (64, 64), "elu",
+                            exploration_std=std)
+    rollout.set_parameters(params)
+    rollout.start(4)
+    first, noise = window(rollout)
+    for t, (obs, act) in enumerate(first):
+        np.testing.assert_allclose(act, mean(obs) + noise[t], atol=1e-4)
+    assert abs(noise.std() - std) < 0.03 and abs(noise.mean()) < 0.03  # 512 draws
+    rollout.advance()
+    _, noise2 = window(rollout)
+    assert not np.allclose(noise, noise2)
+    rollout.start(4)
+    np.testing.assert_array_equal(rollout.noise.numpy(), noise)
+    plain = PolicyRollout(EnvConfig(num_envs=n), RolloutConfig(num_envs=n, horizon=T), (64, 64), "elu")
+    plain.set_parameters(params)
+    plain.start(4)
+    for obs, act in window(plain)[0]:
+        np.testing.assert_allclose(act, mean(obs), atol=1e-4)
+
+
+def test_the_curriculum_moves_the_episodes_drawn_and_the_best_policy_comes_from_its_hard_end(tmp_path):
+    """`set_task`: resets draw targets within the task's ranges (the Visual curriculum's easy end: at most 2 m ahead,
+    0.2 m aside); with `apg.curriculum` a run's windows ramp p from 0 to 1 over `ramp_fraction` of its iterations,
+    the resets follow it, and `policy_selection = 'best'` picks a window on the hard end."""
+    from newton_servo.rl.curriculum import CurriculumConfig, task_params
+
+    n = 256
+    rollout = PolicyRollout(EnvConfig(num_envs=n), RolloutConfig(num_envs=n, horizon=4), (64, 64), "elu")
+
+    def distances(p: float) -> np.ndarray:
+        rollout.set_task(task_params(CurriculumConfig(), p))
+        rollout.start(2)
+        q = rollout.states[0].body_q.numpy().reshape(n, -1, 7)
+        return np.linalg.norm(rollout.target_pos_w.numpy() - q[:, rollout.servo.drone_body, :3], axis=1)
+
+    easy, hard = distances(0.0), distances(1.0)
+    assert easy.max() <= np.sqrt(2.0 ** 2 + 0.2 ** 2 + 0.1 ** 2) + 1e-3
+    assert hard.max() > 3.5  # the final task's targets reach 5 m
+    cfg = apply_overrides(TrainConfig(), {"algorithm": "shac", "env.num_envs": 8, "apg.horizon": 4, "iterations": 10,
+                                          "save_interval": 10**6, "apg.curriculum": True, "apg.critic_warmup": 1,
+                                          "policy_selection": "best", "selection_window": 2,
+                                          "curriculum.ramp_fraction": 0.5})
+    result = train_apg(cfg, tmp_path / "run", quiet=True)
+    ramp = [h["progress"] for h in result.history]
+    assert ramp[0] == 0.0 and ramp[-1] == 1.0 and ramp == sorted(ramp)
+    # the ramp: after window k of 10, p = (k / 10) / 0.5 for the episodes drawn from then on
+    np.testing.assert_allclose(ramp, [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 1.0, 1.0, 1.0])
+    chosen = torch.load(tmp_path / "run" / "model_best.pt", weights_only=False)["infos"]["newton_servo"]["selection"]
+    assert all(h["progress"] == 1.0 for h in result.history[chosen["iteration"] - 2:chosen["iteration"]])
 
 
 @pytest.mark.parametrize("algorithm,lam", [("apg", -1.0), ("shac", -1.0), ("shac", 0.95)])

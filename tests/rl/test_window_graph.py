@@ -18,11 +18,12 @@ from newton_servo.rl.train_config import TrainConfig, make_train_config
 from newton_servo.rl.window_graph import WindowGraphs
 
 
-def _windows(graph: bool, realism: str, count: int = 5) -> list:
+def _windows(graph: bool, realism: str, count: int = 5, exploration: float = 0.0) -> list:
     params = actor_parameters(initial_actor(TrainConfig()))
     cfg = with_realism(EnvConfig(num_envs=6), realism)
     cfg = replace(cfg, **{"sim.episode_length_s": 12 * cfg.sim.policy_dt_s})  # a reset every second window
-    rollout = PolicyRollout(cfg, RolloutConfig(num_envs=6, horizon=6), (64, 64), "elu", window_graph=graph)
+    rollout = PolicyRollout(cfg, RolloutConfig(num_envs=6, horizon=6), (64, 64), "elu", window_graph=graph,
+                            exploration_std=exploration)
     rollout.set_parameters(params)
     rollout.start(5)
     out = []
@@ -38,9 +39,9 @@ def _windows(graph: bool, realism: str, count: int = 5) -> list:
     return out
 
 
-@pytest.mark.parametrize("realism", ["ideal", "crazyflie"])
-def test_the_replayed_window_is_the_eager_one_bit_for_bit(realism):
-    eager, graphed = _windows(False, realism), _windows(True, realism)
+@pytest.mark.parametrize("realism,exploration", [("ideal", 0.0), ("crazyflie", 0.0), ("ideal", 0.3)])
+def test_the_replayed_window_is_the_eager_one_bit_for_bit(realism, exploration):
+    eager, graphed = _windows(False, realism, exploration=exploration), _windows(True, realism, exploration=exploration)
     for (terms_a, loss_a, grads_a), (terms_b, loss_b, grads_b) in zip(eager, graphed, strict=True):
         np.testing.assert_array_equal(terms_a, terms_b)
         assert loss_a == loss_b
