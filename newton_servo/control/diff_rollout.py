@@ -52,6 +52,9 @@ class RolloutConfig:
     depth_pull: float = 0.0
     """A pull towards the set distance in the loss alone, per m of depth error per second (the same kernel's); 0:
     none."""
+    height_pull: float = 0.0
+    """The weight, in the loss alone, of the squared height outside the safe band per second (the same kernel's); 0:
+    none."""
 
 
 class DiffRollout:
@@ -167,7 +170,7 @@ class DiffRollout:
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
-                                         self.cfg.depth_pull,
+                                         self.cfg.depth_pull, self.cfg.height_pull,
                                          self.alive[t], self.alive[t + 1], self.rewards[t], self.loss, self.terms)
         self.end(T)
 

@@ -156,6 +156,10 @@ class APGConfig:
     (`newton_servo.kernels.diff.accumulate_servo_loss`): a pull to the set distance that SPEC 4's depth term, whose
     slope fades as exp(-|error|), gives little of from afar. The windows' returns, the critic's targets and every
     evaluation are SPEC 4's reward. 0: none."""
+    height_pull: float = 0.0
+    """A term of the training loss alone, this times the squared height outside SPEC 4's safe band [m^2] per second
+    (the same kernel's): where the environment would end a drone's episode at its bounds, the window flies it on, so
+    the reward's own weight leaves a slow climb through the ceiling almost free. 0: none."""
     gamma: float = 0.99
     """SHAC: the discount of the critic's value at a window's end (gamma^horizon weighs it in the actor's loss)."""
     critic_hidden_dims: tuple[int, ...] = (64, 64)

@@ -101,30 +101,38 @@ def test_the_policy_gradient_matches_finite_differences(exploration, pull):
     assert compared >= 3  # most directions move the loss
 
 
-def test_the_depth_pull_is_in_the_loss_alone():
-    """`depth_pull`: the window's rewards and terms are SPEC 4's as without it; its loss is theirs plus the pull's
-    mean over environments of depth_pull * visibility * |depth - d*| * dt summed over the steps (the cue's depth)."""
-    n, T, pull = 8, 12, 0.7
+def test_the_depth_and_height_pulls_are_in_the_loss_alone():
+    """`depth_pull`, `height_pull`: the window's rewards and terms are SPEC 4's as without them; its loss is theirs
+    plus, summed over the steps and averaged over environments, depth_pull * visibility * |depth - d*| * dt (the
+    cue's depth) and height_pull * (squared height outside the safe band) * dt, with drones lifted out of the band."""
+    n, T, depth_pull, height_pull = 8, 12, 0.7, 5.0
     params = actor_parameters(initial_actor(TrainConfig()))
     cfg = EnvConfig(num_envs=n)
 
-    def window(w: float):
-        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=n, horizon=T, depth_pull=w), (64, 64), "elu")
+    def window(dw: float, hw: float):
+        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=n, horizon=T, depth_pull=dw, height_pull=hw), (64, 64),
+                                "elu")
         rollout.set_parameters(params)
         rollout.start(6)
+        q = rollout.states[0].body_q.numpy().reshape(n, -1, 7)
+        q[::2, rollout.servo.drone_body, 2] += 1.8  # half the drones start high, some above the band
+        rollout.set_initial(q.reshape(-1, 7), rollout.states[0].body_qd.numpy())
         rollout.forward()
         cues = np.stack([rollout.cue[t + 1].numpy().astype(np.float64) for t in range(T)])  # (T, n, 4)
+        heights = np.stack([rollout.body[t + 1]["pos_w"].numpy()[:, 2].astype(np.float64) for t in range(T)])
         return (float(rollout.loss.numpy()[0]), rollout.terms.numpy().copy(),
-                np.stack([r.numpy() for r in rollout.rewards]), cues)
+                np.stack([r.numpy() for r in rollout.rewards]), cues, heights)
 
-    base, pulled = window(0.0), window(pull)
+    base, pulled = window(0.0, 0.0), window(depth_pull, height_pull)
     np.testing.assert_array_equal(base[1], pulled[1])
     np.testing.assert_array_equal(base[2], pulled[2])
-    cues, dt = base[3], cfg.sim.policy_dt_s
-    err = cues[..., 2] * cfg.perception.depth_range_m - cfg.reward.desired_depth_m
-    want = (pull * cues[..., 3] * np.sqrt(err ** 2 + 1e-4) * dt).sum(axis=0).mean()
-    assert want > 1e-3  # the targets are seen and off the set distance
-    assert pulled[0] - base[0] == pytest.approx(want, rel=1e-4)
+    cues, heights, dt, r = base[3], base[4], cfg.sim.policy_dt_s, cfg.reward
+    err = cues[..., 2] * cfg.perception.depth_range_m - r.desired_depth_m
+    depth = (depth_pull * cues[..., 3] * np.sqrt(err ** 2 + 1e-4) * dt).sum(axis=0).mean()
+    out = np.maximum(r.safe_height_min_m - heights, 0.0) ** 2 + np.maximum(heights - r.safe_height_max_m, 0.0) ** 2
+    height = (height_pull * out * dt).sum(axis=0).mean()
+    assert depth > 1e-3 and height > 1e-3  # the targets are seen off the set distance, some drones above the band
+    assert pulled[0] - base[0] == pytest.approx(depth + height, rel=1e-4)
 
 
 def test_exploration_adds_each_window_its_own_gaussian_to_the_actors_mean():
