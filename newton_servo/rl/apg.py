@@ -189,7 +189,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
             print(f"it {it:5d}/{total} | window return {h['window_return']:7.3f} | grad norm {grad_norm:9.3g} | "
                   f"episodes {len(episode_returns):5d} (mean return of the last 100: {h['episode_return']:.2f}) | "
                   f"{wall:6.1f} s", flush=True)
-        stop = cfg.apg.time_limit_s > 0 and wall >= cfg.apg.time_limit_s
+        stop = _out_of_time(a.time_limit_s, wall, time.time() - t_start)
         if it % cfg.save_interval == 0 or it == total or stop:
             load_parameters(actor, [m.numpy() for m in average])
             _save(actor, meta, run_dir, it)
@@ -223,6 +223,12 @@ class BestWindows:
         load_parameters(actor, self.params)
         selection = {"iteration": it, "score": score, "window": self.window, "key": "window_return"}
         _save(actor, dict(meta, selection=selection), run_dir, it, path=run_dir / BEST)
+
+
+def _out_of_time(limit_s: float, wall_s: float, window_s: float) -> bool:
+    """Whether a run with a time limit (`limit_s` > 0) stops after this window: another at this one's pace would end
+    past the limit (so the training time stays within it, windows of steady pace assumed)."""
+    return limit_s > 0 and wall_s + window_s > limit_s
 
 
 def _task_progress(curriculum: CurriculumConfig | None, fraction: float) -> float:

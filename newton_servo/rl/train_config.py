@@ -141,8 +141,9 @@ class APGConfig:
     max_grad_norm: float = 1.0
     """The gradient's global norm is clipped to this."""
     time_limit_s: float = 0.0
-    """Stop after this much training [s] (0: train the budget's iterations); the warm-up window that compiles the
-    kernels comes before the clock starts."""
+    """Train at most this long [s] (0: train the budget's iterations): the run stops after the window past which
+    another at that window's pace would cross it; the warm-up window that compiles the kernels comes before the
+    clock starts."""
     output_gain: float = 0.01
     """The actor's last layer starts at rsl-rl's initial weights times this (actions near 0: about hover)."""
     edge_softness_px: float = 2.0
