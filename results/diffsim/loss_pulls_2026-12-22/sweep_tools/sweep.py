@@ -1,4 +1,5 @@
-"""Run SHAC sweep jobs N at a time: jobs file lines 'name seed iterations [--set k=v ...]'."""
+"""Run SHAC sweep jobs N at a time, from the repository root: `python sweep.py JOBS N`; JOBS lines
+'name seed iterations [k=v ...]'; runs under /tmp/sweep/runs, results appended to /tmp/sweep/results.txt."""
 import json, os, subprocess, sys, time, pathlib
 jobs_file, par = sys.argv[1], int(sys.argv[2])
 root = pathlib.Path("/tmp/sweep/runs"); root.mkdir(exist_ok=True)
@@ -17,12 +18,12 @@ while jobs or running:
         if (d / "eval_hard_static.json").exists():
             continue
         if d.exists(): subprocess.run(["rm", "-rf", str(d)])
-        cmd = ["/work/main/.venv/bin/python", "/work/main/scripts/train.py", "--algorithm", "shac", "--seed", seed,
+        cmd = [sys.executable, "scripts/train.py", "--algorithm", "shac", "--seed", seed,
                "--iterations", iters, "--run-dir", str(d), "--set", "policy_selection=best",
                "--set", "apg.critic_lambda=0.95", "--set", "apg.critic_epochs=4", "--print-every", "50"]
         for e in extra: cmd += ["--set", e]
         log = open(f"/tmp/sweep/runs/{name}_s{seed}.log", "w")
-        running.append((name, seed, d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd="/work/main"), time.time()))
+        running.append((name, seed, d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), time.time()))
     time.sleep(2)
     for r in list(running):
         if r[3].poll() is not None:

@@ -1,14 +1,14 @@
 #!/bin/bash
 # usage: run.sh NAME "SETS" SEED...   (one at a time, 2 threads, 60 s SHAC runs)
 name=$1; sets=$2; shift 2
-cd /work/main
+cd "$(git rev-parse --show-toplevel)"
 for s in "$@"; do
   d=/tmp/timed/runs/${name}_s$s
   [ -f $d/eval_hard_static.json ] && continue
   rm -rf $d; mkdir -p /tmp/timed/runs
   args=""
   for kv in $sets; do args="$args --set $kv"; done
-  .venv/bin/python scripts/train.py --algorithm shac --seed $s --iterations 600 --run-dir $d \
+  python scripts/train.py --algorithm shac --seed $s --iterations 600 --run-dir $d \
      --set apg.time_limit_s=60 --set policy_selection=best --set apg.critic_lambda=0.95 --set apg.critic_epochs=4 \
      $args --print-every 50 > /tmp/timed/runs/${name}_s$s.log 2>&1
   python3 - "$d" "$name" "$s" <<'PY' >> /tmp/timed/results.txt

@@ -1,8 +1,8 @@
 #!/bin/bash
-cd /work/main
+cd "$(git rev-parse --show-toplevel)"
 for s in "$@"; do
   d=/tmp/timed/cf/cf_s$s; rm -rf $d; mkdir -p /tmp/timed/cf
-  .venv/bin/python scripts/train.py --algorithm shac --realism crazyflie --config configs/shac_60s.json --seed $s --run-dir $d --print-every 50 > /tmp/timed/cf/cf_s$s.log 2>&1
+  python scripts/train.py --algorithm shac --realism crazyflie --config configs/shac_60s.json --seed $s --run-dir $d --print-every 50 > /tmp/timed/cf/cf_s$s.log 2>&1
   python3 - "$d" "$s" <<'PY' >> /tmp/timed/cf_results.txt
 import json, sys, re
 d, s = sys.argv[1:]
