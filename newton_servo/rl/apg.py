@@ -28,6 +28,7 @@ from newton_servo.kernels.policy_net import launch_compute_policy_obs
 from newton_servo.kernels.records import OBS_FULL_DIM
 from newton_servo.rl.critic import Critic, lambda_returns
 from newton_servo.rl.curriculum import CurriculumConfig, task_params
+from newton_servo.rl.curriculum import progress as curriculum_progress
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.export import export_actor
 from newton_servo.rl.selection import BEST, window_score
@@ -233,10 +234,8 @@ def _out_of_time(limit_s: float, wall_s: float, window_s: float) -> bool:
 
 def _task_progress(curriculum: CurriculumConfig | None, fraction: float) -> float:
     """The curriculum's p after `fraction` of the run (of its iterations, or of its time limit where that is further
-    on): its linear ramp over `ramp_fraction`, as PPO's; 1 without a curriculum or for Direct."""
-    if curriculum is None or curriculum.kind == "direct":
-        return 1.0
-    return min(1.0, max(0.0, fraction / curriculum.ramp_fraction))
+    on): PPO's schedule (`curriculum.progress`, with the run as one unit); 1 without a curriculum."""
+    return 1.0 if curriculum is None else curriculum_progress(curriculum, fraction, 1)
 
 
 def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple[dict, np.ndarray, np.ndarray]:
