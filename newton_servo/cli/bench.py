@@ -1,11 +1,11 @@
 """`scripts/bench.py`: environment steps per second for each mode and environment count (with `--train`, whole
-training iterations beside the environment alone)."""
+training iterations beside the environment alone; with `--diff`, the differentiable simulation's training windows)."""
 
 from __future__ import annotations
 
 import platform
 
-from newton_servo.cli import ArgumentParser, positive_float, positive_int, run_main
+from newton_servo.cli import ArgumentParser, existing_file, parse_overrides, positive_float, positive_int, run_main
 from newton_servo.config import SolverKind, choices
 from newton_servo.config.presets import PRESETS
 from newton_servo.devices import machine_name, resolve_device
@@ -47,6 +47,14 @@ def main(argv: list[str]) -> int:
                    help="each Warp kernel's time per rasterised step at --counts environments (the step launched "
                         "kernel by kernel, beside the graphed step; CUDA: device time, CPU: each launch's wall "
                         "clock) instead")
+    p.add_argument("--diff", action="store_true",
+                   help="time the differentiable simulation's training windows (APG/SHAC) at --counts environments, "
+                        "with the window graphs and without, instead")
+    p.add_argument("--algorithm", choices=["apg", "shac"], default="shac", help="--diff: the algorithm")
+    p.add_argument("--config", type=existing_file, help="--diff: JSON file of config overrides (its time limit is "
+                                                       "left out), e.g. configs/shac_60s.json")
+    p.add_argument("--window-graph", choices=["on", "off", "both"], default="both",
+                   help="--diff: rows with the window graphs, without, or both (the default)")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     device = resolve_device(args.device)
@@ -60,6 +68,8 @@ def main(argv: list[str]) -> int:
         return _sb3(args, machine_name("cpu"))
     if args.kernels:
         return _kernels(args, device, machine)
+    if args.diff:
+        return _diff(args, device, machine)
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
@@ -117,6 +127,21 @@ def _kernels(args, device: str, machine: str) -> int:
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "results": results})
+    return 0
+
+
+def _diff(args, device: str, machine: str) -> int:
+    from newton_servo.tools.diff_bench import format_diff_rows, run_diff_bench  # noqa: PLC0415 (defers newton)
+
+    print(f"[newton-servo] {args.algorithm} training windows on {device}: {machine}", flush=True)
+    graphs = {"on": (True,), "off": (False,), "both": (False, True)}[args.window_graph]
+    rows = run_diff_bench(device, counts=args.counts, algorithm=args.algorithm, iterations=args.iterations,
+                          graphs=graphs, overrides=parse_overrides([], args.config),
+                          progress=lambda s: print(s, flush=True))
+    if args.json:
+        atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
+                                      "config": args.config, "rows": rows})
+    print(format_diff_rows(rows, machine))
     return 0
 
 

@@ -122,8 +122,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     atomic_write_json(run_dir / "config.json", {"train": to_dict(record), "git": git_revision(), "world_size": 1,
                                                 "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     n, a = cfg.env.num_envs, cfg.apg
-    critic = Critic(OBS_FULL_DIM, tuple(a.critic_hidden_dims), a.critic_learning_rate, cfg.seed) \
-        if cfg.algorithm == "shac" else None
+    critic = Critic(OBS_FULL_DIM, tuple(a.critic_hidden_dims), a.critic_learning_rate, cfg.seed,
+                    wp.device_to_torch(cfg.env.device)) if cfg.algorithm == "shac" else None
     discount = a.gamma ** a.horizon
     if curriculum is not None:  # the first episodes are drawn on the curriculum's easy end
         rollout.set_task(task_params(curriculum, _task_progress(curriculum, 0.0)))
@@ -154,7 +154,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
             obs, height, targets = _step_targets(critic, rollout, a.gamma, a.critic_lambda)
             critic_loss = critic.fit(obs, height, targets, a.critic_epochs)
         elif critic is not None:
-            targets = window_return + discount * alive * np.nan_to_num(end_value)
+            targets = torch.as_tensor(window_return, device=critic.device) \
+                + discount * alive.double() * torch.nan_to_num(end_value)
             critic_loss = critic.fit(start_obs, start_height, targets, a.critic_epochs)
         grad_norm = float(np.sqrt(sum(float((g.astype(np.float64) ** 2).sum()) for g in grads)))
         finite = np.isfinite(grad_norm)
@@ -238,43 +239,48 @@ def _task_progress(curriculum: CurriculumConfig | None, fraction: float) -> floa
     return 1.0 if curriculum is None else curriculum_progress(curriculum, fraction, 1)
 
 
-def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple[dict, np.ndarray, np.ndarray]:
+def _view(a: wp.array) -> torch.Tensor:
+    """A torch tensor on `a`'s memory, off autograd (the window's values read in place)."""
+    return wp.to_torch(a, requires_grad=False)
+
+
+def _value_seeds(critic: Critic, rollout: PolicyRollout, weight: float) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """The adjoints that add -weight/N sum(alive V(o_T, h_T)) to the tape's loss, at the window's end observation
-    and height; with the environments still flying (`alive`) and the critic's values there."""
-    n = rollout.cfg.num_envs
-    end_obs, end_height = rollout.obs_end.numpy(), rollout.end_height()
-    alive = rollout.flying()
-    value, d_obs, d_height = critic.value_and_grad(end_obs, end_height)
-    w = (-weight / n) * alive.astype(np.float32)
-    dev = rollout.obs_end.device
-    seeds = {rollout.obs_end: wp.array((w[:, None] * d_obs).astype(np.float32), device=dev),
-             rollout.body[rollout.cfg.horizon]["pos_w"]: wp.array(
-                 np.stack([np.zeros(n), np.zeros(n), w * d_height], axis=1).astype(np.float32), dtype=wp.vec3,
-                 device=dev)}
+    and height; with the environments still flying (`alive`) and the critic's values there (torch, on the device:
+    nothing leaves it)."""
+    n, T = rollout.cfg.num_envs, rollout.cfg.horizon
+    end_pos = rollout.body[T]["pos_w"]
+    alive = _view(rollout.alive[T]) > 0.0
+    value, d_obs, d_height = critic.value_and_grad(_view(rollout.obs_end), _view(end_pos)[:, 2])
+    w = (-weight / n) * alive.float()
+    zero = torch.zeros_like(w)
+    seeds = {rollout.obs_end: wp.from_torch((w[:, None] * d_obs).contiguous()),
+             end_pos: wp.from_torch(torch.stack([zero, zero, w * d_height], dim=1).contiguous(), dtype=wp.vec3)}
     return seeds, alive, value
 
 
 def _step_targets(critic: Critic, rollout: PolicyRollout, gamma: float, lam: float):
     """Every step's critic input (the policy's observation and the height at steps 0..T-1) and TD(lambda) target, for
-    the states the drone reached before any crash."""
-    T = rollout.cfg.horizon
-    obs = np.stack([o.numpy() for o in rollout.obs[:T]])  # (T, N, 12)
-    height = np.stack([rollout.body[t]["pos_w"].numpy()[:, 2] for t in range(T + 1)])  # (T + 1, N)
-    nxt = np.concatenate([obs[1:], rollout.obs_end.numpy()[None]])  # the observation of state t + 1
+    the states the drone reached before any crash (torch, on the rollout's device: the window's arrays are viewed in
+    place)."""
+    T, view = rollout.cfg.horizon, _view
+    obs = torch.stack([view(o) for o in rollout.obs[:T]])  # (T, N, 12)
+    height = torch.stack([view(rollout.body[t]["pos_w"])[:, 2] for t in range(T + 1)])  # (T + 1, N)
+    nxt = torch.cat([obs[1:], view(rollout.obs_end)[None]])  # the observation of state t + 1
     n = obs.shape[1]
     values = critic.value(nxt.reshape(T * n, -1), height[1:].reshape(-1))
-    rewards = np.stack([r.numpy() for r in rollout.rewards])
-    alive = np.stack([a.numpy() for a in rollout.alive[1:]])
-    targets = lambda_returns(rewards, alive, np.nan_to_num(values.reshape(T, n)), gamma, lam)
-    flying = np.concatenate([np.ones((1, n)), alive[:-1]]).reshape(-1) > 0  # states before any crash
+    rewards = torch.stack([view(r) for r in rollout.rewards])
+    alive = torch.stack([view(a) for a in rollout.alive[1:]])
+    targets = lambda_returns(rewards, alive, torch.nan_to_num(values.reshape(T, n)), gamma, lam)
+    flying = torch.cat([torch.ones_like(alive[:1]), alive[:-1]]).reshape(-1) > 0  # states before any crash
     return obs.reshape(T * n, -1)[flying], height[:T].reshape(-1)[flying], targets.reshape(-1)[flying]
 
 
-def _start_observation(rollout: PolicyRollout) -> tuple[np.ndarray, np.ndarray]:
+def _start_observation(rollout: PolicyRollout) -> tuple[torch.Tensor, torch.Tensor]:
     """The policy's observation and the height at the window's start (a forward pass off the tape computes them)."""
     rollout.observe(0)
     launch_compute_policy_obs(rollout.body[0], rollout.cue[0], rollout.obs[0])
-    return rollout.obs[0].numpy().copy(), rollout.body[0]["pos_w"].numpy()[:, 2].copy()
+    return _view(rollout.obs[0]).clone(), _view(rollout.body[0]["pos_w"])[:, 2].clone()
 
 
 def _save(actor, meta: dict, run_dir: pathlib.Path, iteration: int, path: pathlib.Path | None = None) -> None:

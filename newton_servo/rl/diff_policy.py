@@ -36,7 +36,7 @@ class PolicyRollout(DiffRollout):
 
     def __init__(self, env_cfg: EnvConfig, cfg: RolloutConfig, hidden_dims: tuple[int, ...], activation: str,
                  window_graph: bool = False, exploration_std: float = 0.0):
-        """`window_graph`: on a CPU, replay each full window as Warp CPU graphs (`newton_servo.rl.window_graph`):
+        """`window_graph`: replay each full window as Warp graphs, CPU or CUDA (`newton_servo.rl.window_graph`):
         the second `record()` records them, every later one replays them. `exploration_std`: the std of the
         Gaussian added to every raw action in training windows (module doc); 0: the deterministic actor."""
         super().__init__(env_cfg, cfg)
@@ -57,7 +57,7 @@ class PolicyRollout(DiffRollout):
         self._done = wp.zeros(n, dtype=float, device=dev)
         self.obs_end = z(n, OBS_FULL_DIM)
         """The observation at the window's end (on the tape: a critic's value of it back-propagates)."""
-        self.window_graph = bool(window_graph) and wp.get_device(dev).is_cpu
+        self.window_graph = bool(window_graph)
         self._graphs: WindowGraphs | None = None
         self._windows = 0
         self.exploration_std = float(exploration_std)

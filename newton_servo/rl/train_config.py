@@ -183,9 +183,9 @@ class APGConfig:
     reparameterised: drawn before each window, the gradient through the mean; `newton_servo.rl.diff_policy`); the
     checkpoints, exports and evaluations act with the mean. 0: the deterministic actor."""
     window_graph: bool = True
-    """On a CPU, replay each window's forward pass, backward pass and gradient clearing as Warp CPU graphs, the
-    actor's torch layers between them (`newton_servo.rl.window_graph`; the same results bit for bit): Python's cost
-    of each Warp launch is paid once, when the second window records them."""
+    """Replay each window's forward pass, backward pass and gradient clearing as Warp graphs (CPU or CUDA), the
+    actor's torch layers between them (`newton_servo.rl.window_graph`; on a CPU the same results bit for bit):
+    Python's cost of each Warp launch is paid once, when the second window records them."""
 
 
 ALGORITHMS = ("ppo", "apg", "shac")

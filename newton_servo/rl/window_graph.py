@@ -1,20 +1,26 @@
-"""A differentiable window replayed as Warp CPU graphs (issue 29): the forward pass, the tape's backward pass and the
-clearing of its gradients, each recorded once and then replayed, with the actor's torch layers run between graphs.
+"""A differentiable window replayed as Warp graphs, CPU or CUDA (issue 29): the forward pass, the tape's backward pass
+and the clearing of its gradients, each recorded once and then replayed, with the actor's torch layers run between
+graphs.
 
 On the 2-core CPU most of an APG window was Python's cost of some 2,500 Warp launches (argument packing, the tape's
-adjoint lookup), not the kernels. A window's launches are the same every time (every step has its own buffers, and
-what changes between windows is written into those buffers outside the window), so Warp's CPU capture records them
-with their arguments once and replays them natively. The actor's layers are torch, which a Warp capture does not
+adjoint lookup), not the kernels; on a GPU the same launches, one after another, kept the device waiting on Python (a
+window of 512 environments no faster on an H200 than on the CPU). A window's launches are the same every time (every
+step has its own buffers, and what changes between windows is written into those buffers outside the window), so a
+Warp capture records them with their arguments once and replays them natively (CPU graphs, or CUDA graphs on Warp's
+stream, on which the actor's torch layers also run). The actor's layers are torch, which a Warp capture does not
 record: `SegmentedGraph` closes its graph before each of them, runs it, and opens the next, so a replay is graph,
-layer, graph, ... in the recorded order. The results are the eager window's bit for bit (the same kernels on the same
-arrays in the same order; `tests/rl/test_window_graph.py`).
+layer, graph, ... in the recorded order. On a CPU the results are the eager window's bit for bit (the same kernels on
+the same arrays in the same order; `tests/rl/test_window_graph.py`); on a GPU to float rounding (its atomic sums add
+in no fixed order).
 """
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Callable
 from contextlib import contextmanager
 
+import torch
 import warp as wp
 
 
@@ -24,12 +30,16 @@ def run_now(fn: Callable[[], None]) -> None:
 
 
 class SegmentedGraph:
-    """Warp work recorded as CPU graphs, cut at the Python steps the recorded body hands to it (`__call__`)."""
+    """Warp work recorded as graphs (CPU or CUDA captures), cut at the Python steps the recorded body hands to it
+    (`__call__`). On CUDA each step's torch kernels are recorded too, as a torch CUDA graph of their own (its
+    temporaries from a memory pool that the segment's torch graphs share, safe as they replay in the order they were
+    recorded), so that a replay launches graphs only."""
 
     def __init__(self, device):
         self.device = device
         self.plan: list = []
         self._open = False
+        self._pool = torch.cuda.graph_pool_handle() if wp.get_device(device).is_cuda else None
 
     @property
     def recorded(self) -> bool:
@@ -37,20 +47,44 @@ class SegmentedGraph:
 
     def record(self, body: Callable[[], None]) -> None:
         """Run `body`, keeping its graphs and Python steps in order (each graph runs as it is closed, before the
-        Python step after it)."""
+        Python step after it). Python's garbage collector waits meanwhile: a collection inside a CUDA capture that
+        frees an earlier rollout's graphs would break it (destroying a graph is not allowed while a stream captures)."""
         self.plan = []
-        self._begin()
+        gc.collect()
+        was_enabled = gc.isenabled()
+        gc.disable()
         try:
-            body()
+            self._begin()
+            try:
+                body()
+            finally:
+                self._end()
         finally:
-            self._end()
+            if was_enabled:
+                gc.enable()
 
     def __call__(self, step: Callable[[], None]) -> None:
-        """Inside `record`: close the graph so far, run `step` (torch) and keep it as the plan's next step."""
+        """Inside `record`: close the graph so far, run `step` (torch) and keep it (on CUDA, its torch graph's replay)
+        as the plan's next step."""
         self._end()
-        step()
-        self.plan.append(step)
+        if self._pool is None:
+            step()
+            self.plan.append(step)
+        else:
+            self.plan.append(self._torch_graph(step))
         self._begin()
+
+    def _torch_graph(self, step: Callable[[], None]) -> Callable[[], None]:
+        """`step` recorded as a torch CUDA graph on the current stream (Warp's: `PolicyRollout` puts torch there) and
+        run; returns its replay."""
+        graph = torch.cuda.CUDAGraph()
+        graph.capture_begin(pool=self._pool, capture_error_mode="thread_local")
+        try:
+            step()
+        finally:
+            graph.capture_end()
+        graph.replay()
+        return graph.replay
 
     def replay(self) -> None:
         for step in self.plan:
@@ -60,11 +94,12 @@ class SegmentedGraph:
                 step()
 
     def _begin(self) -> None:
-        wp.capture_begin(device=self.device)
+        # every kernel of the window was loaded by the eager window before the first recording
+        wp.capture_begin(device=self.device, force_module_load=False)
         self._open = True
 
     def _end(self) -> None:
-        """Close the graph being recorded and run it (a CPU capture records its launches without running them)."""
+        """Close the graph being recorded and run it (a capture records its launches without running them)."""
         if self._open:
             self._open = False
             graph = wp.capture_end(device=self.device)

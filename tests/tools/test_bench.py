@@ -160,3 +160,21 @@ def test_kernel_times_on_a_gpu_name_the_rasteriser():
     names = {r["kernel"] for r in res["kernels"]}
     assert any("rasterize" in k for k in names) and any("project_primitives" in k for k in names)
     assert res["eager_sum_ms"] > 0 and res["graphed_step_ms"] > 0
+
+
+def test_bench_diff_times_training_windows_with_and_without_the_graphs(tmp_path, repo_root):
+    """`--diff`: SHAC trains a few windows per setting (the config file's overrides, its time limit left out); each
+    row's window time is its forward pass plus the rest, and its env-steps/s the window's samples over that time."""
+    config, out = tmp_path / "shac.json", tmp_path / "bench.json"
+    config.write_text(json.dumps({"apg": {"horizon": 4, "time_limit_s": 0.5, "critic_lambda": 0.95}}))
+    r = subprocess.run([sys.executable, "scripts/bench.py", "--diff", "--device", "cpu", "--counts", "8",
+                        "--iterations", "2", "--config", str(config), "--json", str(out)], cwd=repo_root,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [(row["num_envs"], row["window_graph"], row["horizon"]) for row in rows] == [(8, False, 4), (8, True, 4)]
+    for row in rows:
+        assert row["iterations"] == 2 and row["algorithm"] == "shac"
+        assert row["window_ms"] >= row["forward_ms"] > 0 and row["rest_ms"] > 0
+        assert row["train_env_steps_per_s"] == pytest.approx(4 * 8 / (row["window_ms"] / 1e3))
+    assert any(x.startswith("| shac | 8 | graphs |") for x in r.stdout.splitlines())  # the table a person reads
