@@ -122,6 +122,7 @@ def accumulate_servo_loss(
     crash_weight: float,
     depth_pull: float,
     height_pull: float,
+    center_pull: float,
     alive_in: wp.array[float],
     # outputs
     alive_out: wp.array[float],
@@ -144,7 +145,9 @@ def accumulate_servo_loss(
     second: a pull towards the set distance whose gradient does not fade with the error, as SPEC 4's exp(-|e|) term's
     does (at 3 m its slope is a twentieth of that at 0). `height_pull` > 0 adds, to the loss alone, height_pull times
     the height term's squared distance outside the safe band per second: a steeper wall before the termination
-    bounds than SPEC 4's weight gives, where a drone that crosses them flies on in the window."""
+    bounds than SPEC 4's weight gives, where a drone that crosses them flies on in the window. `center_pull` > 0 adds,
+    to the loss alone, center_pull * visibility * |(u, v)| per second: a pull to the image centre with a slope that
+    does not vanish near it, as SPEC 4's Gaussian centre term's does."""
     env = wp.tid()
     h = pos_w[env][2]
     speed = wp.length(lin_vel_b[env])
@@ -197,6 +200,8 @@ def accumulate_servo_loss(
         pull = depth_pull * vis * wp.sqrt(depth_err * depth_err + 1.0e-4) * dt
     if height_pull > 0.0 and wp.isfinite(r_height):
         pull = pull + height_pull * r_height * dt
+    if center_pull > 0.0 and wp.isfinite((c[0] + c[1]) * vis):
+        pull = pull + center_pull * vis * wp.sqrt(c[0] * c[0] + c[1] * c[1] + 1.0e-6) * dt
     wp.atomic_add(loss, 0, -scale * (r - pull))
 
 
@@ -219,9 +224,10 @@ def launch_compute_servo_action(body: dict, cue, cue_prev, has_prev: float, gain
 
 
 def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_weight: float, depth_pull: float,
-                                 height_pull: float, alive_in, alive_out, reward, loss, terms) -> None:
+                                 height_pull: float, center_pull: float, alive_in, alive_out, reward, loss,
+                                 terms) -> None:
     """Launcher of `accumulate_servo_loss`; `body` holds the body-state arrays by name."""
     wp.launch(accumulate_servo_loss, dim=cue.shape[0],
               inputs=[body["pos_w"], body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, consts, scale,
-                      float(crash_weight), float(depth_pull), float(height_pull), alive_in],
+                      float(crash_weight), float(depth_pull), float(height_pull), float(center_pull), alive_in],
               outputs=[alive_out, reward, loss, terms], device=cue.device)

@@ -55,6 +55,9 @@ class RolloutConfig:
     height_pull: float = 0.0
     """The weight, in the loss alone, of the squared height outside the safe band per second (the same kernel's); 0:
     none."""
+    center_pull: float = 0.0
+    """A pull towards the image centre in the loss alone, per unit of |(u, v)| per second (the same kernel's); 0:
+    none."""
 
 
 class DiffRollout:
@@ -170,7 +173,7 @@ class DiffRollout:
                 self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
-                                         self.cfg.depth_pull, self.cfg.height_pull,
+                                         self.cfg.depth_pull, self.cfg.height_pull, self.cfg.center_pull,
                                          self.alive[t], self.alive[t + 1], self.rewards[t], self.loss, self.terms)
         self.end(T)
 

@@ -61,6 +61,7 @@ def apg_supported(cfg: TrainConfig) -> None:
                         (0.0 <= a.ema_decay < 1.0, f"apg.ema_decay must be in [0, 1), got {a.ema_decay}"),
                         (a.depth_pull >= 0.0, f"apg.depth_pull must be >= 0, got {a.depth_pull}"),
                         (a.height_pull >= 0.0, f"apg.height_pull must be >= 0, got {a.height_pull}"),
+                        (a.center_pull >= 0.0, f"apg.center_pull must be >= 0, got {a.center_pull}"),
                         (a.exploration_std >= 0.0, f"apg.exploration_std must be >= 0, got {a.exploration_std}"),
                         (0.0 <= a.final_lr_fraction <= 1.0,
                          f"apg.final_lr_fraction must be in [0, 1], got {a.final_lr_fraction}")):
@@ -108,7 +109,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=cfg.env.num_envs, horizon=cfg.apg.horizon,
                                                    edge_softness_px=cfg.apg.edge_softness_px,
                                                    crash_weight=cfg.apg.crash_weight, depth_pull=cfg.apg.depth_pull,
-                                                   height_pull=cfg.apg.height_pull),
+                                                   height_pull=cfg.apg.height_pull,
+                                                   center_pull=cfg.apg.center_pull),
                             tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=cfg.apg.window_graph,
                             exploration_std=cfg.apg.exploration_std)
     actor = initial_actor(cfg)

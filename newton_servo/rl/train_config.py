@@ -161,6 +161,10 @@ class APGConfig:
     """A term of the training loss alone, this times the squared height outside SPEC 4's safe band [m^2] per second
     (the same kernel's): where the environment would end a drone's episode at its bounds, the window flies it on, so
     the reward's own weight leaves a slow climb through the ceiling almost free. 0: none."""
+    center_pull: float = 0.0
+    """A term of the training loss alone, this times |(u, v)| (the cue's normalised offset from the image centre) per
+    second where the target is seen (the same kernel's): SPEC 4's centre term is a Gaussian, whose slope vanishes near
+    the centre, so a policy held a little off it is hardly pulled in. 0: none."""
     gamma: float = 0.99
     """SHAC: the discount of the critic's value at a window's end (gamma^horizon weighs it in the actor's loss)."""
     critic_hidden_dims: tuple[int, ...] = (64, 64)

@@ -68,8 +68,10 @@ def test_the_actor_layers_and_their_gradients_match_numpy(act):
 def test_the_policy_gradient_matches_finite_differences(exploration, pull):
     """16 policy steps of 8 environments: the tape's directional derivative of the loss along 6 random unit
     directions of the actor's parameters equals the central difference (float32, step 1e-2); with exploration noise,
-    the same draw on both sides (a window's noise is a fixed draw, the gradient the mean's), and a depth pull."""
-    rollout = PolicyRollout(EnvConfig(num_envs=8), RolloutConfig(num_envs=8, horizon=16, depth_pull=pull), (64, 64),
+    the same draw on both sides (a window's noise is a fixed draw, the gradient the mean's), and a depth and a centre
+    pull."""
+    rollout = PolicyRollout(EnvConfig(num_envs=8), RolloutConfig(num_envs=8, horizon=16, depth_pull=pull,
+                                                                 center_pull=pull), (64, 64),
                             "elu", exploration_std=exploration)
     rng = np.random.default_rng(0)
     start = actor_parameters(initial_actor(TrainConfig()))

@@ -17,17 +17,18 @@ from newton_servo.rl.train_config import TrainConfig
 ELU = lambda z: np.where(z < 0, np.expm1(np.minimum(z, 0)), z)  # noqa: E731
 
 
-def test_the_depth_and_height_pulls_are_in_the_loss_alone():
-    """`depth_pull`, `height_pull`: the window's rewards and terms are SPEC 4's as without them; its loss is theirs
-    plus, summed over the steps and averaged over environments, depth_pull * visibility * |depth - d*| * dt (the
-    cue's depth) and height_pull * (squared height outside the safe band) * dt, with drones lifted out of the band."""
-    n, T, depth_pull, height_pull = 8, 12, 0.7, 5.0
+def test_the_depth_height_and_center_pulls_are_in_the_loss_alone():
+    """`depth_pull`, `height_pull`, `center_pull`: the window's rewards and terms are SPEC 4's as without them; its
+    loss is theirs plus, summed over the steps and averaged over environments, depth_pull * visibility * |depth - d*|
+    * dt (the cue's depth), height_pull * (squared height outside the safe band) * dt, with drones lifted out of the
+    band, and center_pull * visibility * |(u, v)| * dt; each pull alone adds its own share."""
+    n, T, depth_pull, height_pull, center_pull = 8, 12, 0.7, 5.0, 1.3
     params = actor_parameters(initial_actor(TrainConfig()))
     cfg = EnvConfig(num_envs=n)
 
-    def window(dw: float, hw: float):
-        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=n, horizon=T, depth_pull=dw, height_pull=hw), (64, 64),
-                                "elu")
+    def window(dw: float, hw: float, cw: float):
+        rollout = PolicyRollout(cfg, RolloutConfig(num_envs=n, horizon=T, depth_pull=dw, height_pull=hw,
+                                                   center_pull=cw), (64, 64), "elu")
         rollout.set_parameters(params)
         rollout.start(6)
         q = rollout.states[0].body_q.numpy().reshape(n, -1, 7)
@@ -39,7 +40,7 @@ def test_the_depth_and_height_pulls_are_in_the_loss_alone():
         return (float(rollout.loss.numpy()[0]), rollout.terms.numpy().copy(),
                 np.stack([r.numpy() for r in rollout.rewards]), cues, heights)
 
-    base, pulled = window(0.0, 0.0), window(depth_pull, height_pull)
+    base, pulled = window(0.0, 0.0, 0.0), window(depth_pull, height_pull, center_pull)
     np.testing.assert_array_equal(base[1], pulled[1])
     np.testing.assert_array_equal(base[2], pulled[2])
     cues, heights, dt, r = base[3], base[4], cfg.sim.policy_dt_s, cfg.reward
@@ -47,8 +48,11 @@ def test_the_depth_and_height_pulls_are_in_the_loss_alone():
     depth = (depth_pull * cues[..., 3] * np.sqrt(err ** 2 + 1e-4) * dt).sum(axis=0).mean()
     out = np.maximum(r.safe_height_min_m - heights, 0.0) ** 2 + np.maximum(heights - r.safe_height_max_m, 0.0) ** 2
     height = (height_pull * out * dt).sum(axis=0).mean()
-    assert depth > 1e-3 and height > 1e-3  # the targets are seen off the set distance, some drones above the band
-    assert pulled[0] - base[0] == pytest.approx(depth + height, rel=1e-4)
+    offset = np.sqrt(cues[..., 0] ** 2 + cues[..., 1] ** 2 + 1e-6)
+    center = (center_pull * cues[..., 3] * offset * dt).sum(axis=0).mean()
+    assert depth > 1e-3 and height > 1e-3 and center > 1e-3  # off the set distance and centre, some above the band
+    assert pulled[0] - base[0] == pytest.approx(depth + height + center, rel=1e-4)
+    assert window(0.0, 0.0, center_pull)[0] - base[0] == pytest.approx(center, rel=1e-4)
 
 
 def test_exploration_adds_each_window_its_own_gaussian_to_the_actors_mean():
