@@ -27,6 +27,7 @@ from newton_servo.config import (
     PerceptionMode,
     choices,
     default_num_envs,
+    flatten_overrides,
 )
 from newton_servo.config.presets import PRESETS
 from newton_servo.devices import rank_device, resolve_device
@@ -85,7 +86,11 @@ def resolve_config(args):
     default = GPU_MAIN_JOB_BUDGET if device.startswith("cuda") else MAIN_JOB_BUDGET
     budget = args.budget or (APG_BUDGET if apg else default)
     num_envs = args.num_envs or (APG_NUM_ENVS if apg else default_num_envs(device))
-    overrides = {"algorithm": args.algorithm, **parse_overrides(args.set, args.config)}
+    # the config file, then the explicit flags (--num-envs, --iterations, --save-interval), then --set: the later wins
+    overrides = {"algorithm": args.algorithm, **flatten_overrides(parse_overrides([], args.config))}
+    flags = {"env.num_envs": args.num_envs, "iterations": args.iterations, "save_interval": args.save_interval}
+    overrides.update({k: v for k, v in flags.items() if v})
+    overrides.update(flatten_overrides(parse_overrides(args.set, None)))
     return make_train_config(device, num_envs, budget, args.curriculum, args.obs, args.perception, args.seed,
                              args.scene, args.iterations, args.save_interval, overrides, args.realism)
 
