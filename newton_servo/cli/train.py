@@ -92,7 +92,7 @@ def resolve_config(args):
     overrides.update({k: v for k, v in flags.items() if v})
     overrides.update(flatten_overrides(parse_overrides(args.set, None)))
     return make_train_config(device, num_envs, budget, args.curriculum, args.obs, args.perception, args.seed,
-                             args.scene, args.iterations, args.save_interval, overrides, args.realism)
+                             args.scene, overrides=overrides, realism=args.realism)
 
 
 def main(argv: list[str]) -> int:

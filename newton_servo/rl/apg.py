@@ -265,14 +265,14 @@ def _step_targets(critic: Critic, rollout: PolicyRollout, gamma: float, lam: flo
     """Every step's critic input (the policy's observation and the height at steps 0..T-1) and TD(lambda) target, for
     the states the drone reached before any crash (torch, on the rollout's device: the window's arrays are viewed in
     place)."""
-    T, view = rollout.cfg.horizon, _view
-    obs = torch.stack([view(o) for o in rollout.obs[:T]])  # (T, N, 12)
-    height = torch.stack([view(rollout.body[t]["pos_w"])[:, 2] for t in range(T + 1)])  # (T + 1, N)
-    nxt = torch.cat([obs[1:], view(rollout.obs_end)[None]])  # the observation of state t + 1
+    T = rollout.cfg.horizon
+    obs = torch.stack([_view(o) for o in rollout.obs[:T]])  # (T, N, 12)
+    height = torch.stack([_view(rollout.body[t]["pos_w"])[:, 2] for t in range(T + 1)])  # (T + 1, N)
+    nxt = torch.cat([obs[1:], _view(rollout.obs_end)[None]])  # the observation of state t + 1
     n = obs.shape[1]
     values = critic.value(nxt.reshape(T * n, -1), height[1:].reshape(-1))
-    rewards = torch.stack([view(r) for r in rollout.rewards])
-    alive = torch.stack([view(a) for a in rollout.alive[1:]])
+    rewards = torch.stack([_view(r) for r in rollout.rewards])
+    alive = torch.stack([_view(a) for a in rollout.alive[1:]])
     targets = lambda_returns(rewards, alive, torch.nan_to_num(values.reshape(T, n)), gamma, lam)
     flying = torch.cat([torch.ones_like(alive[:1]), alive[:-1]]).reshape(-1) > 0  # states before any crash
     return obs.reshape(T * n, -1)[flying], height[:T].reshape(-1)[flying], targets.reshape(-1)[flying]

@@ -23,13 +23,15 @@ def measure_windows(device: str, num_envs: int, algorithm: str = "shac", window_
                     iterations: int = 10, warmup: int = 3, overrides: dict | None = None) -> dict:
     """Train `warmup + iterations` windows of `num_envs` environments (in a temporary run folder, no time limit);
     the medians of the last `iterations`."""
+    from newton_servo.config import flatten_overrides  # noqa: PLC0415
     from newton_servo.rl.apg import train_apg  # noqa: PLC0415 (defers newton)
     from newton_servo.rl.train_config import make_train_config  # noqa: PLC0415
 
-    changes = {**(overrides or {}), "algorithm": algorithm, "apg.window_graph": window_graph,
-               "apg.time_limit_s": 0.0, "policy_selection": "last"}
-    cfg = make_train_config(device, num_envs, 0, iterations=warmup + iterations, save_interval=10**6,
-                            overrides=changes)
+    # the file's fields, then the bench's own (its window count too: a recipe's `iterations` would run them all)
+    changes = {**flatten_overrides(overrides or {}), "algorithm": algorithm, "apg.window_graph": window_graph,
+               "apg.time_limit_s": 0.0, "policy_selection": "last", "iterations": warmup + iterations,
+               "save_interval": 10**6}
+    cfg = make_train_config(device, num_envs, 0, overrides=changes)
     with tempfile.TemporaryDirectory() as d:
         rows = train_apg(cfg, f"{d}/run", quiet=True).history[warmup:]
     forward = statistics.median(r["collect_s"] for r in rows)
@@ -37,7 +39,7 @@ def measure_windows(device: str, num_envs: int, algorithm: str = "shac", window_
     window = statistics.median(r["collect_s"] + r["learn_s"] for r in rows)
     samples = cfg.apg.horizon * num_envs
     return {"num_envs": num_envs, "device": device, "algorithm": algorithm, "window_graph": window_graph,
-            "horizon": cfg.apg.horizon, "iterations": iterations, "window_ms": window * 1e3,
+            "horizon": cfg.apg.horizon, "iterations": len(rows), "window_ms": window * 1e3,
             "forward_ms": forward * 1e3, "rest_ms": rest * 1e3, "windows_per_s": 1.0 / window,
             "train_env_steps_per_s": samples / window, "torch_threads": torch.get_num_threads()}
 

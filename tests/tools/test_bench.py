@@ -163,10 +163,12 @@ def test_kernel_times_on_a_gpu_name_the_rasteriser():
 
 
 def test_bench_diff_times_training_windows_with_and_without_the_graphs(tmp_path, repo_root):
-    """`--diff`: SHAC trains a few windows per setting (the config file's overrides, its time limit left out); each
-    row's window time is its forward pass plus the rest, and its env-steps/s the window's samples over that time."""
+    """`--diff`: SHAC trains a few windows per setting (the config file's overrides, its time limit and window count
+    left out); each row's window time is its forward pass plus the rest, and its env-steps/s the window's samples
+    over that time."""
     config, out = tmp_path / "shac.json", tmp_path / "bench.json"
-    config.write_text(json.dumps({"apg": {"horizon": 4, "time_limit_s": 0.5, "critic_lambda": 0.95}}))
+    config.write_text(json.dumps({"iterations": 50,
+                                  "apg": {"horizon": 4, "time_limit_s": 0.5, "critic_lambda": 0.95}}))
     r = subprocess.run([sys.executable, "scripts/bench.py", "--diff", "--device", "cpu", "--counts", "8",
                         "--iterations", "2", "--config", str(config), "--json", str(out)], cwd=repo_root,
                        capture_output=True, text=True, timeout=600)
