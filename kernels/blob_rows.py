@@ -1,27 +1,31 @@
-"""The mask's components by rows (issue 27 on a GPU): `select_target_blob`'s labels, numbering, moments and selection
-in kernels of one thread per image row of each environment (at large counts fewer, each taking every R-th row, by the
-rasteriser's rule), for a GPU, where one thread per environment walking its ROI serially leaves the device idle
-(4,096 environments are 128 warps).
+"""The mask's components by bands of rows (issue 27 on a GPU): `select_target_blob`'s labels, numbering, moments and
+selection in kernels of several threads per environment, for a GPU, where one thread per environment walking its ROI
+serially leaves the device idle (4,096 environments are 128 warps).
 
 The same union-find as `newton_servo.kernels.components` (roots are each set's smallest pixel index, so a component's
-root is its first pixel in raster order), built in parallel:
+root is its first pixel in raster order), built in parallel over B bands of the ROI's rows (B threads an
+environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 
-1. `label_row_runs`: each row's runs (neighbouring mask pixels whose depths differ by at most the step) point to
-   their first pixel; the rest of the ROI is -1.
-2. `join_row_above`: each mask pixel joins its NW, N and NE neighbours that are near in depth, with Playne and
-   Hawick's lock-free union (atomic min on the larger root; retried where another thread linked it first), except
-   where a chain of joins made elsewhere already links the two: a neighbour its W neighbour in the same run joined
-   (being near W's depth too), N where p joins NW and N is in NW's run, NE where p is linked to N and NE is in N's
-   run. Inside a region only the ends of its runs join, one or two unions a run instead of one a pixel.
-3. `count_row_roots`, `number_components`, `code_roots`: the roots of each row counted, numbered in raster order
+1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
+   joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
+   back); the band's sets and its mask pixels' moments, summed in raster order.
+2. `join_band_tops`: each band's first row joins the row above it (the band before's last), pixel by pixel, with
+   Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread linked it
+   first), except where a chain of joins made elsewhere already links the two: a neighbour its W neighbour in the
+   same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p is linked to N and
+   NE is in N's run. Each union that links two sets is counted.
+3. `count_image_sets`: the image's components, the bands' sets less those links. With none or one (most frames) the
+   bands' moments, added in band order, are its moments, and the numbering below returns at once.
+4. `count_row_roots`, `number_components`, `code_roots`: the roots of each row counted, numbered in raster order
    over the rows (a prefix sum per environment), and each root's label set to its component's code, -(k + 2) (k at
    most `MAX_BLOBS`: components past the kept ones share one code and are left out).
-4. `sum_component_moments`: each mask pixel adds (1, x, y, depth) to its component's moments (atomically).
-5. `choose_target_blob`: the selection rule (`choose_blob`) per environment.
+5. `sum_component_moments`: each mask pixel adds (1, x, y, depth) to its component's moments (atomically).
+6. `choose_target_blob`: the selection rule (`choose_blob`) per environment.
 
-The labels and numbering equal the serial kernel's; on a CPU (one thread per environment, its rows in order) the
-moments are summed in raster order, as there, so the two paths agree bit for bit (tests/kernels/test_components.py).
-On a GPU the moments' additions come in no fixed order, as the merged rule's do.
+With one band (a CPU's default) the labels, sets and moments are the per-environment kernel's, bit for bit (the same
+function, the same additions in the same order; tests/kernels/test_components.py); with more, the components are the
+same (against scipy) and the moments sums of the same pixels in another order. On a GPU the numbered components'
+moments are added in no fixed order, as the merged rule's are.
 """
 
 from __future__ import annotations
@@ -34,17 +38,36 @@ from newton_servo.kernels.components import (
     choose_blob,
     depth_step,
     find_root,
+    label_mask_rows,
     launch_select_target_blob,
 )
-from newton_servo.kernels.cues import matches_target, raster_threads
+from newton_servo.kernels.cues import raster_threads
+from newton_servo.kernels.rasterize import CamPrim
+
+
+class RowScratch:
+    """The band kernels' scratch for n environments of `height` rows (at most one band a row)."""
+
+    def __init__(self, n: int, height: int, device=None):
+        self.rows = wp.zeros((n, height + 1), dtype=wp.int32, device=device)
+        """(N, H + 1) each row's count of roots, then the components before it; the image's total in the last column."""
+        self.band_sets = wp.zeros((n, height), dtype=wp.int32, device=device)
+        """(N, B) each band's sets after its own pass."""
+        self.band_links = wp.zeros((n, height), dtype=wp.int32, device=device)
+        """(N, B) the unions of two sets made by each band's first row with the row above."""
+        self.band_acc = wp.zeros((n, height), dtype=wp.vec4, device=device)
+        """(N, B) each band's mask pixels' moments."""
 
 
 @wp.func
-def unite(labels: wp.array2d[wp.int32], env: int, a: int, b: int):
+def unite(labels: wp.array2d[wp.int32], env: int, a: int, b: int) -> int:
     """Lock-free union of the sets of pixels a and b: the larger root links to the smaller by an atomic min; where
-    another thread linked it first, go on from the root it now has."""
+    another thread linked it first, go on from the root it now has. Returns 1 where it linked two sets (a link made
+    while the larger was still a root: the smaller, a root when found, can since only have linked to a smaller one,
+    so the two were apart), 0 where they were one already."""
     ra = int(a)
     rb = int(b)
+    linked = int(0)
     done = bool(False)
     while not done:
         ra = find_root(labels, env, ra)
@@ -58,53 +81,58 @@ def unite(labels: wp.array2d[wp.int32], env: int, a: int, b: int):
             done = old == ra
             ra = old
         else:
-            done = True
+            return linked
+        if done:
+            linked = 1
+    return linked
+
+
+@wp.func
+def band_rows(box: wp.vec4i, b: int, bands: int):
+    """Band b's first and last ROI rows, of `bands` near-equal runs of consecutive rows (first > last: empty)."""
+    h = box[3] - box[1] + 1
+    size = int(0)
+    if h > 0:
+        size = (h + bands - 1) // bands
+    j_first = box[1] + b * size
+    return j_first, wp.min(j_first + size - 1, box[3])
 
 
 @wp.kernel
-def label_row_runs(
+def label_bands(
     color: wp.array3d[wp.uint32],
     depth: wp.array3d[wp.float32],
     roi: wp.array[wp.vec4i],
     env_mask: wp.array[wp.int32],
+    intrinsics: wp.array[wp.vec4],
     target_hue_deg: float,
     hue_tol_deg: float,
     min_chroma: float,
     depth_step_m: float,
-    rows_per_thread: int,
+    bands: int,
+    # the primitives to draw as each pixel is reached (empty: `color` and `depth` hold the finished frame)
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
+    near_clip: float,
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
+    band_sets: wp.array2d[wp.int32],
+    band_acc: wp.array2d[wp.vec4],
 ):
-    """Thread (env, r): rows r, r + R, ... of the ROI; each mask pixel points to its run's first pixel, others -1."""
-    env, r = wp.tid()
+    """Thread (env, b): band b's pass 1 (`label_mask_rows`; drawn as it goes with `prim_cam`), its sets and moments."""
+    env, b = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    if r == 0:
+    if b == 0:
         for k in range(MAX_BLOBS):
             blobs[env, k] = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    width = color.shape[2]
     box = roi[env]
-    for j in range(box[1] + r, box[3] + 1, rows_per_thread):
-        last = wp.uint32(0)
-        last_match = bool(False)
-        start = int(-1)
-        z_before = float(0.0)
-        for i in range(box[0], box[2] + 1):
-            p = j * width + i
-            c = color[env, j, i]
-            if c != last:
-                last = c
-                last_match = matches_target(c, target_hue_deg, hue_tol_deg, min_chroma)
-            if not last_match:
-                labels[env, p] = -1
-                start = -1
-                continue
-            z = depth[env, j, i]
-            if start < 0 or wp.abs(z - z_before) > depth_step_m:
-                start = p
-            labels[env, p] = start
-            z_before = z
+    j_first, j_last = band_rows(box, b, bands)
+    sets, acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds, near_clip,
+                                intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
+    band_sets[env, b] = sets
+    band_acc[env, b] = acc
 
 
 @wp.func
@@ -115,22 +143,25 @@ def near_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env:
 
 
 @wp.kernel
-def join_row_above(
+def join_band_tops(
     depth: wp.array3d[wp.float32],
     roi: wp.array[wp.vec4i],
     env_mask: wp.array[wp.int32],
     depth_step_m: float,
-    rows_per_thread: int,
+    bands: int,
     labels: wp.array2d[wp.int32],
+    band_links: wp.array2d[wp.int32],
 ):
-    """Thread (env, r): each mask pixel of its rows (below the ROI's first) joins its near NW, N and NE neighbours."""
-    env, r = wp.tid()
+    """Thread (env, b): each mask pixel of band b's first row (b > 0) joins its near NW, N and NE neighbours."""
+    env, b = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
     width = depth.shape[2]
     box = roi[env]
-    for j in range(box[1] + 1 + r, box[3] + 1, rows_per_thread):
+    j, j_last = band_rows(box, b, bands)
+    links = int(0)
+    if b > 0 and j <= j_last:
         for i in range(box[0], box[2] + 1):
             p = j * width + i
             if labels[env, p] < 0:  # a pixel's mask membership never changes here (unions relink roots only)
@@ -147,18 +178,48 @@ def join_row_above(
                 z_w = depth[env, j, i - 1]
                 nw = near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m)
                 if nw and not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
-                    unite(labels, env, p, p - width - 1)
+                    links += unite(labels, env, p, p - width - 1)
             z_n = depth[env, j - 1, i]
             n = near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
             if n:
                 by_w = w_run and wp.abs(z_n - z_w) <= depth_step_m
                 by_nw = nw and wp.abs(z_n - depth[env, j - 1, i - 1]) <= depth_step_m
                 if not (by_w or by_nw):
-                    unite(labels, env, p, p - width)
+                    links += unite(labels, env, p, p - width)
             if i < box[2]:
                 if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
                     if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
-                        unite(labels, env, p, p - width + 1)
+                        links += unite(labels, env, p, p - width + 1)
+    band_links[env, b] = links
+
+
+@wp.kernel
+def count_image_sets(
+    env_mask: wp.array[wp.int32],
+    bands: int,
+    band_sets: wp.array2d[wp.int32],
+    band_links: wp.array2d[wp.int32],
+    rows: wp.array2d[wp.int32],
+):
+    """Thread env: the image's components (the bands' sets less the links that joined them) into `rows`' last
+    column."""
+    env = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    total = int(0)
+    for b in range(bands):
+        total += band_sets[env, b] - band_links[env, b]
+    rows[env, rows.shape[1] - 1] = total
+
+
+@wp.func
+def numbered(env_mask: wp.array[wp.int32], rows: wp.array2d[wp.int32], env: int) -> bool:
+    """Whether environment env's components are numbered: in the mask, with two or more (`count_image_sets`)."""
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return False
+    return rows[env, rows.shape[1] - 1] > 1
 
 
 @wp.kernel
@@ -172,9 +233,8 @@ def count_row_roots(
 ):
     """Thread (env, r): the roots (components' first pixels) in each of its rows, into `rows[env, j]`."""
     env, r = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
+    if not numbered(env_mask, rows, env):
+        return
     box = roi[env]
     for j in range(box[1] + r, box[3] + 1, rows_per_thread):
         n = int(0)
@@ -187,19 +247,16 @@ def count_row_roots(
 
 @wp.kernel
 def number_components(roi: wp.array[wp.vec4i], env_mask: wp.array[wp.int32], rows: wp.array2d[wp.int32]):
-    """Thread env: each ROI row's count of roots becomes the number of the components before it (raster order); the
-    image's total into the last column."""
+    """Thread env: each ROI row's count of roots becomes the number of the components before it (raster order)."""
     env = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
+    if not numbered(env_mask, rows, env):
+        return
     box = roi[env]
     before = int(0)
     for j in range(box[1], box[3] + 1):
         n = rows[env, j]
         rows[env, j] = before
         before += n
-    rows[env, rows.shape[1] - 1] = before
 
 
 @wp.kernel
@@ -213,9 +270,8 @@ def code_roots(
 ):
     """Thread (env, r): each root of its rows gets its component's code -(k + 2), k its number (at most MAX_BLOBS)."""
     env, r = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
+    if not numbered(env_mask, rows, env):
+        return
     box = roi[env]
     for j in range(box[1] + r, box[3] + 1, rows_per_thread):
         k = rows[env, j]
@@ -232,22 +288,28 @@ def sum_component_moments(
     roi: wp.array[wp.vec4i],
     env_mask: wp.array[wp.int32],
     rows_per_thread: int,
+    rows: wp.array2d[wp.int32],
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
 ):
-    """Thread (env, r): each mask pixel of its rows adds (1, x, y, depth) to its kept component's moments."""
+    """Thread (env, r): each mask pixel of its rows adds (1, x, y, depth) to its kept component's moments (a pixel
+    whose label equals the last one's is of its component: one search a run of them)."""
     env, r = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
+    if not numbered(env_mask, rows, env):
+        return
     width = depth.shape[2]
     box = roi[env]
     for j in range(box[1] + r, box[3] + 1, rows_per_thread):
+        raw_before = int(-1)
+        k = int(0)
         for i in range(box[0], box[2] + 1):
             p = j * width + i
-            if labels[env, p] == -1:
+            raw = labels[env, p]
+            if raw == -1:
                 continue
-            k = -labels[env, find_root(labels, env, p)] - 2
+            if raw != raw_before:
+                raw_before = raw
+                k = -labels[env, find_root(labels, env, p)] - 2
             if k < MAX_BLOBS:
                 wp.atomic_add(blobs, env, k, wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, depth[env, j, i]))
 
@@ -256,6 +318,8 @@ def sum_component_moments(
 def choose_target_blob(
     env_mask: wp.array[wp.int32],
     rows: wp.array2d[wp.int32],
+    bands: int,
+    band_acc: wp.array2d[wp.vec4],
     rule: int,
     fresh: int,
     min_visible_px: int,
@@ -273,59 +337,78 @@ def choose_target_blob(
     moments: wp.array[wp.vec4],
     blob_count: wp.array[wp.int32],
 ):
-    """Thread env: the selection rule over the numbered components (`choose_blob`)."""
+    """Thread env: the selection rule over the numbered components (`choose_blob`); with one, the bands' moments."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
     total = rows[env, rows.shape[1] - 1]
+    if total == 1:
+        acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        for b in range(bands):
+            acc = acc + band_acc[env, b]
+        blobs[env, 0] = acc
     count = wp.min(total, MAX_BLOBS)
     choose_blob(env, count, total - count, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
                 intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments,
                 blob_count)
 
 
+def blob_bands(height: int, num_envs: int, device, threads: int | None = None) -> int:
+    """Bands (threads) an environment of the band kernels: `threads` (at most one a row), else the rasteriser's rule
+    on a GPU (`raster_threads`) and one on a CPU."""
+    if threads:
+        return min(height, int(threads))
+    return raster_threads(height, num_envs) if wp.get_device(device).is_cuda else 1
+
+
 def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool,
                                       cam_xform_w, body_q, bodies_per_world: int, target_body: int, labels, blobs,
-                                      rows, track, track_held, moments, blob_count, threads: int | None = None) -> None:
-    """Launcher of the row kernels, in order (module doc); `rows` is (N, H + 1) int32 scratch, the rest as
-    `launch_select_target_blob`'s; `threads` per environment, each taking every `threads`-th row, else the
-    rasteriser's rule on a GPU (`raster_threads`: at 262,144 environments on one H200 8 threads an environment ran
-    `nearest` at 45.6 M env-steps/s against 41.7-41.8 M with one a row, 46.3 M with 16; at 4,096 one a row was best,
-    8.1-8.2 M against 7.1 M with 16) and one an environment on a CPU."""
+                                      scratch: RowScratch, track, track_held, moments, blob_count,
+                                      threads: int | None = None, prim_cam=None, prim_bounds=None,
+                                      near_clip: float = 0.0) -> None:
+    """Launcher of the band kernels, in order (module doc); the rest as `launch_select_target_blob`'s (with
+    `prim_cam` and `prim_bounds` the frame is drawn as the bands are labelled); `threads`: bands an environment
+    (`blob_bands`)."""
     n, height, width = color.shape
     dev = color.device
-    if threads:
-        per = min(height, int(threads))
-    else:
-        per = raster_threads(height, n) if wp.get_device(dev).is_cuda else 1
+    per = blob_bands(height, n, dev, threads)
     step = depth_step(pcfg)
-    wp.launch(label_row_runs, dim=(n, per),
-              inputs=[color, depth, roi, env_mask, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
-                      float(pcfg.min_chroma), step, per], outputs=[labels, blobs], device=dev)
-    wp.launch(join_row_above, dim=(n, per), inputs=[depth, roi, env_mask, step, per], outputs=[labels], device=dev)
+    rows = scratch.rows
+    wp.launch(label_bands, dim=(n, per),
+              inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
+                      float(pcfg.min_chroma), step, per, prim_cam, prim_bounds, float(near_clip)],
+              outputs=[labels, blobs, scratch.band_sets, scratch.band_acc], device=dev)
+    wp.launch(join_band_tops, dim=(n, per), inputs=[depth, roi, env_mask, step, per, labels],
+              outputs=[scratch.band_links], device=dev)
+    wp.launch(count_image_sets, dim=n, inputs=[env_mask, per, scratch.band_sets, scratch.band_links],
+              outputs=[rows], device=dev)
     wp.launch(count_row_roots, dim=(n, per), inputs=[roi, env_mask, width, per, labels], outputs=[rows], device=dev)
     wp.launch(number_components, dim=n, inputs=[roi, env_mask], outputs=[rows], device=dev)
     wp.launch(code_roots, dim=(n, per), inputs=[roi, env_mask, width, per, rows], outputs=[labels], device=dev)
-    wp.launch(sum_component_moments, dim=(n, per), inputs=[depth, roi, env_mask, per, labels], outputs=[blobs],
-              device=dev)
+    wp.launch(sum_component_moments, dim=(n, per), inputs=[depth, roi, env_mask, per, rows, labels],
+              outputs=[blobs], device=dev)
     wp.launch(choose_target_blob, dim=n,
-              inputs=[env_mask, rows, BLOB_RULES[pcfg.blob], int(fresh), int(pcfg.min_visible_px),
-                      float(pcfg.merge_ratio), int(pcfg.merge_hold_frames), float(pcfg.depth_gate), intrinsics,
-                      cam_xform_w, body_q, int(bodies_per_world), int(target_body), blobs, track, track_held],
+              inputs=[env_mask, rows, per, scratch.band_acc, BLOB_RULES[pcfg.blob], int(fresh),
+                      int(pcfg.min_visible_px), float(pcfg.merge_ratio), int(pcfg.merge_hold_frames),
+                      float(pcfg.depth_gate), intrinsics, cam_xform_w, body_q, int(bodies_per_world), int(target_body),
+                      blobs, track, track_held],
               outputs=[moments, blob_count], device=dev)
 
 
 def launch_select_blob(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool, cam_xform_w,
-                       body_q, bodies_per_world: int, target_body: int, labels, blobs, rows, track, track_held,
-                       moments, blob_count, by_rows: bool | None = None, threads: int | None = None) -> None:
-    """The blob rule's cue moments: by rows (`launch_select_target_blob_by_rows`, `threads` per environment) on a
-    GPU, one thread per environment (`launch_select_target_blob`) on a CPU; `by_rows` picks either anywhere."""
+                       body_q, bodies_per_world: int, target_body: int, labels, blobs, scratch: RowScratch, track,
+                       track_held, moments, blob_count, by_rows: bool | None = None, threads: int | None = None,
+                       prim_cam=None, prim_bounds=None, near_clip: float = 0.0) -> None:
+    """The blob rule's cue moments: by bands (`launch_select_target_blob_by_rows`, `threads` an environment) on a
+    GPU, one thread per environment (`launch_select_target_blob`) on a CPU; `by_rows` picks either anywhere. With
+    `prim_cam` and `prim_bounds` (`project_primitives`'s) the frame is drawn as it is labelled."""
     if by_rows is None:
         by_rows = wp.get_device(color.device).is_cuda
     common = (color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh, cam_xform_w, body_q,
               bodies_per_world, target_body, labels, blobs)
     if by_rows:
-        launch_select_target_blob_by_rows(*common, rows, track, track_held, moments, blob_count, threads)
+        launch_select_target_blob_by_rows(*common, scratch, track, track_held, moments, blob_count, threads,
+                                          prim_cam, prim_bounds, near_clip)
     else:
-        launch_select_target_blob(*common, track, track_held, moments, blob_count)
+        launch_select_target_blob(*common, track, track_held, moments, blob_count, prim_cam, prim_bounds, near_clip)

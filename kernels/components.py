@@ -49,19 +49,6 @@ def find_root(labels: wp.array2d[wp.int32], env: int, p: int) -> int:
 
 
 @wp.func
-def join_root(labels: wp.array2d[wp.int32], env: int, root: int, q: int) -> int:
-    """Union of the set whose root is `root` with pixel q's: the larger root links to the smaller (roots stay first
-    pixels); the union's root."""
-    rq = find_root(labels, env, q)
-    if rq < root:
-        labels[env, root] = rq
-        return rq
-    if root < rq:
-        labels[env, rq] = root
-    return root
-
-
-@wp.func
 def largest_blob(blobs: wp.array2d[wp.vec4], env: int, count: int) -> int:
     """The component (of the first `count` >= 1) with the most pixels, the first on a tie."""
     best = int(0)
@@ -163,7 +150,8 @@ def choose_blob(
 
 @wp.func
 def join_counted(labels: wp.array2d[wp.int32], env: int, root: int, q: int):
-    """`join_root` (the same links), and 1 where two sets became one (0 where q was already in root's)."""
+    """Union of the set whose root is `root` with pixel q's: the larger root links to the smaller (roots stay first
+    pixels). Returns the union's root, and 1 where two sets became one (0 where q was already in root's)."""
     rq = find_root(labels, env, q)
     if rq < root:
         labels[env, root] = rq
@@ -258,71 +246,31 @@ def number_and_choose(env: int, box: wp.vec4i, width: int, depth: wp.array3d[wp.
                 cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments, blob_count)
 
 
-@wp.kernel
-def select_target_blob(
-    color: wp.array3d[wp.uint32],
-    depth: wp.array3d[wp.float32],
-    roi: wp.array[wp.vec4i],
-    env_mask: wp.array[wp.int32],
-    intrinsics: wp.array[wp.vec4],
-    target_hue_deg: float,
-    hue_tol_deg: float,
-    min_chroma: float,
-    depth_step_m: float,
-    rule: int,
-    fresh: int,
-    min_visible_px: int,
-    merge_ratio: float,
-    merge_hold_frames: int,
-    depth_gate: float,
-    cam_xform_w: wp.array[wp.transform],
-    body_q: wp.array[wp.transform],
-    bodies_per_world: int,
-    target_body: int,
-    # the primitives to draw as each pixel is reached (empty: `color` and `depth` hold the finished frame)
-    prim_cam: wp.array2d[CamPrim],
-    prim_bounds: wp.array2d[wp.vec4i],
-    near_clip: float,
-    # scratch
-    labels: wp.array2d[wp.int32],
-    blobs: wp.array2d[wp.vec4],
-    # state (`nearest`): the reference (pixel x, y, mean depth [m] (0: none), pixel count (0: unknown)), frames
-    # the target has not been seen while it was kept
-    track: wp.array[wp.vec4],
-    track_held: wp.array[wp.int32],
-    # outputs
-    moments: wp.array[wp.vec4],
-    blob_count: wp.array[wp.int32],
-):
-    """One thread per environment: the mask's components in its ROI, and the selected one's moments (module doc).
-    `fresh` 1: an episode's first frame (`nearest` starts its track on the target's ground-truth projection). With
-    `prim_cam` it draws each pixel (as `rasterize_rows` does) just before its step of pass 1, in raster order, so the
-    pass sees what it would see on the finished frame."""
-    env = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
+@wp.func
+def label_mask_rows(env: int, box: wp.vec4i, j_first: int, j_last: int, color: wp.array3d[wp.uint32],
+                    depth: wp.array3d[wp.float32], labels: wp.array2d[wp.int32], prim_cam: wp.array2d[CamPrim],
+                    prim_bounds: wp.array2d[wp.vec4i], near_clip: float, k: wp.vec4, target_hue_deg: float,
+                    hue_tol_deg: float, min_chroma: float, depth_step_m: float):
+    """Pass 1 over the ROI `box`'s rows `j_first`..`j_last` (row `j_first` joins nothing above it): union-find over
+    the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours before it in raster order;
+    `join_mask_pixel`). Whether each neighbour is a mask pixel, and its depth, slide along the row in registers (the
+    row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above once. With `prim_cam` (not
+    empty) each pixel is drawn (as `rasterize_rows` does) just before its step, so the pass sees what it would see on
+    the finished frame. Returns the rows' sets (components among them alone) and all their mask pixels' moments
+    (count, sum x, sum y, sum depth), summed in raster order."""
     width = color.shape[2]
-    box = roi[env]
     draw = prim_cam.shape[0] > 0
     n_prims = int(0)
     if draw:
         n_prims = prim_cam.shape[1]
-    k = intrinsics[env]
     inv_fx = 1.0 / k[0]
     inv_fy = 1.0 / k[1]
-    # pass 1: union-find over the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours
-    # before it in raster order; `join_mask_pixel`). Whether each neighbour is a mask pixel, and its depth, slide along
-    # the row in registers (the row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above
-    # once. The sets are counted as they are joined, and all mask pixels' moments summed in raster order: with none
-    # or one component (most frames) those sums are its moments and pass 2 is skipped (the labels, scratch, are then
-    # left unnumbered).
     last = wp.uint32(0)
     last_match = bool(False)  # colour 0 (nothing drawn) never matches
     sets = int(0)
     acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    for j in range(box[1], box[3] + 1):
-        up = j > box[1]
+    for j in range(j_first, j_last + 1):
+        up = j > j_first
         m_nw = bool(False)
         z_nw = float(0.0)
         m_n = bool(False)
@@ -371,6 +319,58 @@ def select_target_blob(
             z_nw = z_n
             m_n = m_ne
             z_n = z_ne
+    return sets, acc
+
+
+@wp.kernel
+def select_target_blob(
+    color: wp.array3d[wp.uint32],
+    depth: wp.array3d[wp.float32],
+    roi: wp.array[wp.vec4i],
+    env_mask: wp.array[wp.int32],
+    intrinsics: wp.array[wp.vec4],
+    target_hue_deg: float,
+    hue_tol_deg: float,
+    min_chroma: float,
+    depth_step_m: float,
+    rule: int,
+    fresh: int,
+    min_visible_px: int,
+    merge_ratio: float,
+    merge_hold_frames: int,
+    depth_gate: float,
+    cam_xform_w: wp.array[wp.transform],
+    body_q: wp.array[wp.transform],
+    bodies_per_world: int,
+    target_body: int,
+    # the primitives to draw as each pixel is reached (empty: `color` and `depth` hold the finished frame)
+    prim_cam: wp.array2d[CamPrim],
+    prim_bounds: wp.array2d[wp.vec4i],
+    near_clip: float,
+    # scratch
+    labels: wp.array2d[wp.int32],
+    blobs: wp.array2d[wp.vec4],
+    # state (`nearest`): the reference (pixel x, y, mean depth [m] (0: none), pixel count (0: unknown)), frames
+    # the target has not been seen while it was kept
+    track: wp.array[wp.vec4],
+    track_held: wp.array[wp.int32],
+    # outputs
+    moments: wp.array[wp.vec4],
+    blob_count: wp.array[wp.int32],
+):
+    """One thread per environment: the mask's components in its ROI, and the selected one's moments (module doc).
+    `fresh` 1: an episode's first frame (`nearest` starts its track on the target's ground-truth projection). With
+    `prim_cam` it draws each pixel as pass 1 reaches it (`label_mask_rows`). The sets are counted as they are joined,
+    and all mask pixels' moments summed in raster order: with none or one component (most frames) those sums are its
+    moments and pass 2 is skipped (the labels, scratch, are then left unnumbered)."""
+    env = wp.tid()
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    width = color.shape[2]
+    box = roi[env]
+    sets, acc = label_mask_rows(env, box, box[1], box[3], color, depth, labels, prim_cam, prim_bounds, near_clip,
+                                intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
     if sets <= 1:  # the one component's moments: the sums above, the additions pass 2 would make, in its order
         if sets == 1:
             blobs[env, 0] = acc

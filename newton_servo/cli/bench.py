@@ -25,6 +25,9 @@ def main(argv: list[str]) -> int:
                    help="realism presets to measure side by side (e.g. ideal crazyflie: each as a share of ideal)")
     p.add_argument("--blob", nargs="+", choices=["merged", "largest", "nearest"], default=["merged"],
                    help="blob rules of the cue to measure side by side (e.g. merged nearest: each as a share of merged)")
+    p.add_argument("--blob-threads", type=positive_int, nargs="+",
+                   help="largest and nearest: a row per value of perception.blob_threads (bands of rows an "
+                        "environment on a GPU) instead of the default rule's")
     p.add_argument("--memory", action="store_true",
                    help="measure the memory of training runs of --counts environments against the estimate instead")
     p.add_argument("--train", action="store_true",
@@ -73,7 +76,8 @@ def main(argv: list[str]) -> int:
     print(f"[newton-servo] benchmark on {device}: {machine}", flush=True)
     rows = run_bench(device, counts=args.counts, modes=args.modes, min_s=args.seconds, solver=args.solver,
                      raytrace_counts=args.raytrace_counts, progress=lambda s: print(s, flush=True),
-                     realisms=tuple(args.realism), blobs=tuple(args.blob), cpu_graphs=args.cpu_graphs)
+                     realisms=tuple(args.realism), blobs=tuple(args.blob), cpu_graphs=args.cpu_graphs,
+                     blob_threads=tuple(args.blob_threads or (None,)))
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "seconds_per_point": args.seconds,
                                       "solver": args.solver, "python": platform.python_version(), "rows": rows})

@@ -138,6 +138,9 @@ class PerceptionConfig:
     depth_gate: float = 0.2
     """`nearest`: a component whose mean depth is more than this fraction of the reference's away from it is not the
     target (a same-colour object in front of it or behind it)."""
+    blob_threads: int | None = None
+    """`largest` and `nearest` on a GPU: bands of rows (threads) an environment of the blob kernels, at most one a
+    row (`newton_servo.kernels.blob_rows`; None: `blob_bands`'s rule). Changes speed, not components."""
 
 
 @dataclass(frozen=True)
@@ -278,6 +281,7 @@ def validate_env_config(cfg: EnvConfig) -> None:
         (cfg.perception.merge_hold_frames >= 0, f"perception.merge_hold_frames must be >= 0, got {cfg.perception.merge_hold_frames}"),
         (cfg.perception.blob_depth_step_m is None or cfg.perception.blob_depth_step_m > 0.0, f"perception.blob_depth_step_m must be positive (or null), got {cfg.perception.blob_depth_step_m}"),
         (cfg.perception.depth_gate > 0.0, f"perception.depth_gate must be positive, got {cfg.perception.depth_gate}"),
+        (cfg.perception.blob_threads is None or cfg.perception.blob_threads >= 1, f"perception.blob_threads must be at least 1 (or null), got {cfg.perception.blob_threads}"),
         (cfg.perception.min_visible_px >= 1, f"perception.min_visible_px must be at least 1, got {cfg.perception.min_visible_px}"),
         (0.0 < cfg.task.action_limit <= 1.0, f"task.action_limit must be in (0, 1], got {cfg.task.action_limit}"),
         (0.0 <= cfg.task.smoothing_alpha < 1.0, f"task.smoothing_alpha must be in [0, 1), got {cfg.task.smoothing_alpha}"),

@@ -20,8 +20,8 @@ import warp as wp
 from newton.sensors import SensorCamera
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.blob_rows import launch_select_blob
-from newton_servo.kernels.components import MAX_BLOBS, launch_select_target_blob
+from newton_servo.kernels.blob_rows import RowScratch, launch_select_blob
+from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.kernels.cues import (
     launch_accumulate_target_moments,
     launch_finalize_cues,
@@ -81,8 +81,8 @@ class Perception(ABC):
         if cfg.blob != "merged":  # the mask's components (`newton_servo.kernels.components`)
             self.labels = wp.zeros((num_envs, self.height * self.width), dtype=wp.int32, device=device)
             self.blobs = wp.zeros((num_envs, MAX_BLOBS), dtype=wp.vec4, device=device)
-            self.blob_rows = wp.zeros((num_envs, self.height + 1), dtype=wp.int32, device=device)
-            """(N, H + 1) the row kernels' numbering (`newton_servo.kernels.blob_rows`, on a GPU)."""
+            self.blob_rows = RowScratch(num_envs, self.height, device)
+            """The band kernels' scratch (`newton_servo.kernels.blob_rows`, on a GPU)."""
             self.blob_count = wp.zeros(num_envs, dtype=wp.int32, device=device)
             """(N,) the mask's 8-connected components in each image (those past MAX_BLOBS included)."""
             self.track = wp.zeros(num_envs, dtype=wp.vec4, device=device)
@@ -151,7 +151,8 @@ class Perception(ABC):
         self.render(state, cam_xform_w, env_mask)
         launch_select_blob(self.color, self.depth, self.roi, env_mask, self.intrinsics, self.target_hue_deg, self.cfg,
                            fresh, cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels,
-                           self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count)
+                           self.blobs, self.blob_rows, self.track, self.track_held, self.moments, self.blob_count,
+                           threads=self.cfg.blob_threads)
 
     def compute(self, state, cam_xform_w: wp.array, env_mask: wp.array | None = None, fresh: bool = False) -> None:
         """Fill `cue` and `pixel_count` for the environments in `env_mask` (all when None or empty); `fresh`: a new
@@ -198,21 +199,21 @@ class RasterPerception(Perception):
         )
 
     def render_blob(self, state, cam_xform_w, env_mask, fresh: bool) -> None:
-        """On a CPU the blob kernel draws the frame as its first pass goes (`select_target_blob` with the projected
-        primitives; equal to `render` then the blob kernel, bit for bit); on a GPU `render` then the row kernels."""
-        if self.by_rows:
-            super().render_blob(state, cam_xform_w, env_mask, fresh)
-            return
+        """The blob kernels draw the frame as they label it (`launch_select_blob` with the projected primitives;
+        equal to `render` then the blob kernels, bit for bit): one thread per environment on a CPU, by bands on a
+        GPU."""
         sv = self.servo
         launch_project_primitives(
             cam_xform_w, self.intrinsics, state.body_q, sv.bodies_per_world, sv.prims, self.target_scale,
             self.target_rgba, env_mask, self.cfg.near_clip_m, self.full_frame, self.roi, self.prim_cam,
             self.prim_bounds, self.height, self.width,
         )
-        launch_select_target_blob(
+        launch_select_blob(
             self.color, self.depth, self.roi, env_mask, self.intrinsics, self.target_hue_deg, self.cfg, fresh,
-            cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels, self.blobs, self.track,
-            self.track_held, self.moments, self.blob_count, self.prim_cam, self.prim_bounds, self.cfg.near_clip_m,
+            cam_xform_w, state.body_q, sv.bodies_per_world, sv.target_body, self.labels, self.blobs, self.blob_rows,
+            self.track, self.track_held, self.moments, self.blob_count, by_rows=self.by_rows,
+            threads=self.cfg.blob_threads, prim_cam=self.prim_cam, prim_bounds=self.prim_bounds,
+            near_clip=self.cfg.near_clip_m,
         )
 
 

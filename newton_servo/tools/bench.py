@@ -38,7 +38,8 @@ def _time(fn, device: str, min_s: float, warmup: int) -> float:
                 return (time.perf_counter() - t0) / n
 
 
-def _point(mode: str, num_envs: int, device: str, solver: str, realism: str, blob: str, cpu_graph: bool):
+def _point(mode: str, num_envs: int, device: str, solver: str, realism: str, blob: str, cpu_graph: bool,
+           blob_threads: int | None = None):
     """One measuring point built: (the step function, its row without the timing)."""
     from rsl_rl.models import MLPModel  # noqa: PLC0415 (defers rsl-rl and newton: argument errors come fast)
 
@@ -47,7 +48,7 @@ def _point(mode: str, num_envs: int, device: str, solver: str, realism: str, blo
     perception = "raytraced" if mode == "raytraced" else "rasterised"
     cfg = with_realism(EnvConfig(num_envs=num_envs, device=device), realism)
     cfg = replace(cfg, **{"perception.mode": perception, "sim.solver": solver, "perception.blob": blob,
-                          "sim.cpu_graph": cpu_graph})
+                          "sim.cpu_graph": cpu_graph, "perception.blob_threads": blob_threads})
     t_build = time.perf_counter()
     env = ServoEnv(cfg)
     build_s = time.perf_counter() - t_build
@@ -70,8 +71,8 @@ def _point(mode: str, num_envs: int, device: str, solver: str, realism: str, blo
     else:
         def fn():
             env.step(actions)
-    return fn, {"mode": mode, "realism": realism, "blob": blob, "num_envs": num_envs, "device": device,
-                "solver": solver, "graph": env.graphed, "build_s": build_s}
+    return fn, {"mode": mode, "realism": realism, "blob": blob, "blob_threads": blob_threads, "num_envs": num_envs,
+                "device": device, "solver": solver, "graph": env.graphed, "build_s": build_s}
 
 
 def _timed(row: dict, sec: float) -> dict:
@@ -79,8 +80,9 @@ def _timed(row: dict, sec: float) -> dict:
 
 
 def bench_one(mode: str, num_envs: int, device: str, min_s: float = 2.0, solver: str = "semi_implicit",
-              realism: str = "ideal", blob: str = "merged", cpu_graph: bool = True) -> dict:
-    fn, row = _point(mode, num_envs, device, solver, realism, blob, cpu_graph)
+              realism: str = "ideal", blob: str = "merged", cpu_graph: bool = True,
+              blob_threads: int | None = None) -> dict:
+    fn, row = _point(mode, num_envs, device, solver, realism, blob, cpu_graph, blob_threads)
     return _timed(row, _time(fn, device, min_s, warmup=5))
 
 
@@ -90,7 +92,7 @@ def bench_side_by_side(points: list[dict], device: str, min_s: float = 2.0, chun
     minutes) falls on all of them alike. A point's time a step is the median of its chunks' (a burst of slowness
     that hits one chunk does not move it); `chunk_ms` keeps them all. One row per point, as `bench_one`'s."""
     built = [_point(p["mode"], p["num_envs"], device, p.get("solver", "semi_implicit"), p.get("realism", "ideal"),
-                    p.get("blob", "merged"), p.get("cpu_graph", True)) for p in points]
+                    p.get("blob", "merged"), p.get("cpu_graph", True), p.get("blob_threads")) for p in points]
     chunk = [max(1, round(chunk_s / _time(fn, device, 0.05, warmup=5))) for fn, _ in built]
     times, spent = [[] for _ in built], [0.0] * len(built)
     while min(spent) < min_s:
@@ -109,8 +111,9 @@ def bench_side_by_side(points: list[dict], device: str, min_s: float = 2.0, chun
 
 def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver: str = "semi_implicit",
               raytrace_counts=None, progress=print, realisms=("ideal",), blobs=("merged",),
-              cpu_graphs=(True,)) -> list[dict]:
-    """Every mode at its environment counts, under each realism preset and blob rule, on a CPU with and without its
+              cpu_graphs=(True,), blob_threads=(None,)) -> list[dict]:
+    """Every mode at its environment counts, under each realism preset and blob rule (`largest` and `nearest` once
+    per `blob_threads` value: bands an environment, None the default rule), on a CPU with and without its
     step graph as `cpu_graphs` says. The points of one mode and count that differ only in those are measured side
     by side (`bench_side_by_side`), so that their shares compare the code, not the machine's moment."""
     cuda = device.startswith("cuda")
@@ -127,8 +130,9 @@ def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver:
             mode_counts = counts
         for n in mode_counts:
             group = [{"mode": mode, "num_envs": n, "solver": solver, "realism": realism, "blob": blob,
-                      "cpu_graph": graph}
+                      "cpu_graph": graph, "blob_threads": bands}
                      for realism in realisms for blob in (blobs if mode != "physics" else ("merged",))
+                     for bands in (blob_threads if blob != "merged" else (None,))
                      for graph in (cpu_graphs if not cuda else (True,))]
             if len(group) == 1:
                 measured = [bench_one(device=device, min_s=min_s, **group[0])]
@@ -138,9 +142,15 @@ def run_bench(device: str, counts=None, modes=MODES, min_s: float = 2.0, solver:
                 rows.append(row)
                 if progress:
                     kernels = "" if row["graph"] else " (no graph)"
-                    progress(f"  {mode:>18} {row['realism']:>9} {row['blob']:>7} {n:>8} envs{kernels}: "
+                    progress(f"  {mode:>18} {row['realism']:>9} {blob_label(row):>10} {n:>8} envs{kernels}: "
                              f"{row['env_steps_per_s']:>14,.0f} env-steps/s ({row['step_ms']:.3f} ms/step)")
     return rows
+
+
+def blob_label(row: dict) -> str:
+    """A row's blob rule, with its bands an environment where they were set (`nearest/8`)."""
+    blob, bands = row.get("blob", "merged"), row.get("blob_threads")
+    return f"{blob}/{bands}" if bands else blob
 
 
 def format_rows(rows: list[dict], machine: str) -> str:
@@ -154,7 +164,7 @@ def format_rows(rows: list[dict], machine: str) -> str:
     for r in rows:
         base = ideal.get((r["mode"], r["num_envs"], r["graph"]))
         share = f"{100 * r['env_steps_per_s'] / base:.0f} %" if base else "-"
-        lines.append(f"| {r['mode']} | {r.get('realism', 'ideal')} | {r.get('blob', 'merged')} | {r['num_envs']:,} | "
+        lines.append(f"| {r['mode']} | {r.get('realism', 'ideal')} | {blob_label(r)} | {r['num_envs']:,} | "
                      f"{'yes' if r['graph'] else 'no'} | {r['env_steps_per_s']:,.0f} | {r['step_ms']:.3f} | {share} |")
     peak = {}
     for r in (r for r in rows if plain(r)):

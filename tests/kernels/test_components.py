@@ -10,7 +10,7 @@ import warp as wp
 from scipy import ndimage
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.blob_rows import launch_select_blob
+from newton_servo.kernels.blob_rows import RowScratch, launch_select_blob
 from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.sim.model import pack_rgb
 
@@ -36,7 +36,7 @@ class Tracker:
         self.n, self.k, self.cfg, self.by_rows = n, k, PerceptionConfig(blob=rule, **pcfg), by_rows
         self.threads = threads
         self.labels = wp.zeros((n, H * W), dtype=wp.int32)
-        self.rows = wp.zeros((n, H + 1), dtype=wp.int32)
+        self.rows = RowScratch(n, H)
         self.blobs = wp.zeros((n, MAX_BLOBS), dtype=wp.vec4)
         self.track = wp.zeros(n, dtype=wp.vec4)
         self.held = wp.zeros(n, dtype=wp.int32)
@@ -89,14 +89,15 @@ def _components(mask, depth, step=None):
     return [m for _, m in sorted(comps, key=lambda t: t[0])]
 
 
-@pytest.mark.parametrize("by_rows,threads", [(False, None), (True, None), (True, 3)],
-                         ids=["per-env", "by-rows", "by-rows-3-threads"])
+@pytest.mark.parametrize("by_rows,threads", [(False, None), (True, None), (True, 3), (True, H)],
+                         ids=["per-env", "by-rows", "by-rows-3-bands", "by-rows-a-band-a-row"])
 @pytest.mark.parametrize("kind,density,step", [("random", 0.15, None), ("random", 0.35, None), ("random", 0.55, None),
                                                ("grid", 0.8, None), ("random", 0.55, 0.3), ("random", 0.8, 0.3)])
 def test_components_match_scipy_label_with_8_connectivity(kind, density, step, by_rows, threads):
     """Without a depth step, scipy's 8-connected labels; with one, a search that joins only neighbours whose depths
-    are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part). With 3 threads an
-    environment the row kernels join rows out of raster order (each thread every third row), as a GPU's may."""
+    are within it (depths here are levels 0.25 m apart with some noise, so many neighbours part). With 3 bands an
+    environment (or one a row) the band kernels join the bands' rows out of raster order, as a GPU's may; their count
+    of components is the bands' sets less the links that joined them."""
     rng = np.random.default_rng(int(density * 100))
     n = 40
     mask = rng.random((n, H, W)) < density

@@ -155,6 +155,48 @@ def test_the_one_pass_frame_and_cue_equal_the_two_kernels(tmp_path, blob):
         assert max(step[5].max() for step in fused) >= 2  # somewhere the mask had two components
 
 
+@pytest.mark.parametrize("bands", [1, 4, 48])
+def test_the_band_kernels_drawing_as_they_label_give_the_per_environment_kernels_cues(tmp_path, bands):
+    """A GPU's blob path (`nearest` by bands of rows, the frame drawn as it is labelled) run on the CPU against the
+    CPU's one thread per environment, 30 steps of 24 environments with an occluder and a same-colour decoy: the same
+    frames, pixel counts, component counts and tracks' states; with one band the moments, observations and rewards
+    bit for bit, with 4 or one a row (48) sums of the same pixels in another order."""
+    import torch
+
+    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
+                              color=(0.5, 0.5, 0.5))
+    decoy = DistractorSpec(name="Decoy", shape="sphere", size_m=0.2, position_m=(3.0, -0.4, 1.6), color=(1.0, 0.0, 0.0))
+    scene = _scene_with(tmp_path, "bands.usda", distractors=(occluder, decoy))
+
+    def run(by_bands: bool):
+        env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False, "perception.blob": "nearest",
+                                              "perception.blob_threads": bands})
+        p = env.perception
+        p.by_rows = by_bands
+        g = torch.Generator().manual_seed(5)
+        out = []
+        for _ in range(30):
+            a = (torch.rand(24, 4, generator=g) * 2 - 1) * 0.2
+            a[:, 0] += env.hover_action
+            obs, rew, _, _ = env.step(a)
+            out.append({"color": p.color.numpy().copy(), "depth": p.depth.numpy().copy(),
+                        "pixels": p.pixel_count.numpy().copy(), "count": p.blob_count.numpy().copy(),
+                        "held": p.track_held.numpy().copy(), "moments": p.moments.numpy().copy(),
+                        "track": p.track.numpy().copy(), "obs": obs["policy"].numpy().copy(),
+                        "rew": rew.numpy().copy()})
+        return out
+
+    serial, banded = run(False), run(True)
+    for a, b in zip(serial, banded, strict=True):
+        for key in a:
+            if bands == 1 or key in ("color", "depth", "pixels", "count", "held"):
+                np.testing.assert_array_equal(b[key], a[key], err_msg=key)
+            else:
+                np.testing.assert_allclose(b[key], a[key], rtol=1e-5, atol=1e-5, err_msg=key)
+    assert max(s["count"].max() for s in serial) >= 2  # somewhere the mask had two components
+    assert (np.stack([s["pixels"] for s in serial]) > 0).mean() > 0.5
+
+
 def test_several_rasteriser_threads_an_environment_draw_the_same_frame(tmp_path, monkeypatch):
     """A GPU at large counts gives each environment fewer threads than rows (`raster_threads`), each drawing every
     R-th row of the region: the frame is the one-thread frame bit for bit, the moments its sums in another order."""

@@ -36,12 +36,13 @@ def test_bench_measures_realism_presets_side_by_side(tmp_path, repo_root):
 def test_bench_measures_blob_rules_side_by_side(tmp_path, repo_root):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "scripts/bench.py", "--device", "cpu", "--counts", "8", "--seconds", "0.05",
-                        "--modes", "physics", "rasterised", "--blob", "merged", "nearest", "--json", str(out)],
-                       cwd=repo_root, capture_output=True, text=True, timeout=600)
+                        "--modes", "physics", "rasterised", "--blob", "merged", "nearest", "--blob-threads", "2", "3",
+                        "--json", str(out)], cwd=repo_root, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    rows = [(row["mode"], row["blob"]) for row in json.loads(out.read_text())["rows"]]
-    assert rows == [("physics", "merged"), ("rasterised", "merged"), ("rasterised", "nearest")]  # physics has no cue
-    line = next(x for x in r.stdout.splitlines() if x.startswith("| rasterised | ideal | nearest | 8 |"))
+    rows = [(row["mode"], row["blob"], row["blob_threads"]) for row in json.loads(out.read_text())["rows"]]
+    assert rows == [("physics", "merged", None), ("rasterised", "merged", None), ("rasterised", "nearest", 2),
+                    ("rasterised", "nearest", 3)]  # physics has no cue; a nearest row per bands value
+    line = next(x for x in r.stdout.splitlines() if x.startswith("| rasterised | ideal | nearest/3 | 8 |"))
     assert line.rstrip().endswith("% |")  # its share of merged's env-steps/s
 
 
@@ -53,7 +54,7 @@ def test_side_by_side_points_share_the_machines_drift(monkeypatch):
     clock = {"t": 0.0}
     calls = []
 
-    def point(mode, num_envs, device, solver, realism, blob, cpu_graph):
+    def point(mode, num_envs, device, solver, realism, blob, cpu_graph, blob_threads=None):
         cost = {"merged": 1e-3, "nearest": 2e-3}[blob]
 
         def fn():
