@@ -8,19 +8,19 @@ environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 
 1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
    joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
-   back); the band's sets and its mask pixels' moments, summed in raster order.
-2. `join_band_tops`: each band's first row joins the row above it (the band before's last), pixel by pixel, with
-   Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread linked it
-   first), except where a chain of joins made elsewhere already links the two: a neighbour its W neighbour in the
-   same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p is linked to N and
-   NE is in N's run. Each union that links two sets is counted.
-3. `count_image_sets`: the image's components, the bands' sets less those links. With none or one (most frames) the
-   bands' moments, added in band order, are its moments, and the numbering below returns at once.
-4. `count_row_roots`, `number_components`, `code_roots`: the roots of each row counted, numbered in raster order
-   over the rows (a prefix sum per environment), and each root's label set to its component's code, -(k + 2) (k at
-   most `MAX_BLOBS`: components past the kept ones share one code and are left out).
-5. `sum_component_moments`: each mask pixel adds (1, x, y, depth) to its component's moments (atomically).
-6. `choose_target_blob`: the selection rule (`choose_blob`) per environment.
+   back); the band's sets and its mask pixels' moments (summed in raster order) added to the image's.
+2. `join_band_tops` (one thread a pixel of the bands' first rows): each joins the row above it (the band before's
+   last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread
+   linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
+   neighbour in the same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p
+   is linked to N and NE is in N's run. Each union that links two sets comes off the image's sets, which are then
+   its components. With none or one (most frames) the image's moments are the component's, and the numbering below
+   returns at once.
+3. `count_row_roots`, `code_roots`: the roots of each row counted, then each root's label set to its component's
+   code, -(k + 2), k its number in raster order (the rows above's counts, then the row's roots before it; at most
+   `MAX_BLOBS`: components past the kept ones share one code and are left out).
+4. `sum_component_moments`: each mask pixel adds (1, x, y, depth) to its component's moments (atomically).
+5. `choose_target_blob`: the selection rule (`choose_blob`) per environment.
 
 With one band (a CPU's default) the labels, sets and moments are the per-environment kernel's, bit for bit (the same
 function, the same additions in the same order; tests/kernels/test_components.py); with more, the components are the
@@ -46,17 +46,15 @@ from newton_servo.kernels.rasterize import CamPrim
 
 
 class RowScratch:
-    """The band kernels' scratch for n environments of `height` rows (at most one band a row)."""
+    """The band kernels' scratch for n environments of `height` rows."""
 
     def __init__(self, n: int, height: int, device=None):
         self.rows = wp.zeros((n, height + 1), dtype=wp.int32, device=device)
-        """(N, H + 1) each row's count of roots, then the components before it; the image's total in the last column."""
-        self.band_sets = wp.zeros((n, height), dtype=wp.int32, device=device)
-        """(N, B) each band's sets after its own pass."""
-        self.band_links = wp.zeros((n, height), dtype=wp.int32, device=device)
-        """(N, B) the unions of two sets made by each band's first row with the row above."""
-        self.band_acc = wp.zeros((n, height), dtype=wp.vec4, device=device)
-        """(N, B) each band's mask pixels' moments."""
+        """(N, H + 1) each ROI row's count of roots (`count_row_roots`)."""
+        self.sets = wp.zeros(n, dtype=wp.int32, device=device)
+        """(N,) the image's components: the bands' sets, less the links that joined them."""
+        self.acc = wp.zeros(n, dtype=wp.vec4, device=device)
+        """(N,) the moments of all the image's mask pixels, the bands' sums added up."""
 
 
 @wp.func
@@ -116,10 +114,11 @@ def label_bands(
     near_clip: float,
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
-    band_sets: wp.array2d[wp.int32],
-    band_acc: wp.array2d[wp.vec4],
+    sets: wp.array[wp.int32],
+    acc: wp.array[wp.vec4],
 ):
-    """Thread (env, b): band b's pass 1 (`label_mask_rows`; drawn as it goes with `prim_cam`), its sets and moments."""
+    """Thread (env, b): band b's pass 1 (`label_mask_rows`; drawn as it goes with `prim_cam`); its sets and moments
+    added to the image's (`sets`, `acc`, zeroed before)."""
     env, b = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
@@ -129,10 +128,14 @@ def label_bands(
             blobs[env, k] = wp.vec4(0.0, 0.0, 0.0, 0.0)
     box = roi[env]
     j_first, j_last = band_rows(box, b, bands)
-    sets, acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds, near_clip,
-                                intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
-    band_sets[env, b] = sets
-    band_acc[env, b] = acc
+    if j_first > j_last:
+        return
+    band_sets, band_acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds,
+                                          near_clip, intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma,
+                                          depth_step_m)
+    if band_sets > 0:
+        wp.atomic_add(sets, env, band_sets)
+        wp.atomic_add(acc, env, band_acc)
 
 
 @wp.func
@@ -150,76 +153,62 @@ def join_band_tops(
     depth_step_m: float,
     bands: int,
     labels: wp.array2d[wp.int32],
-    band_links: wp.array2d[wp.int32],
+    sets: wp.array[wp.int32],
 ):
-    """Thread (env, b): each mask pixel of band b's first row (b > 0) joins its near NW, N and NE neighbours."""
-    env, b = wp.tid()
+    """Thread (env, b, i): pixel i of band b's first row (b > 0), where a mask pixel, joins its near NW, N and NE
+    neighbours; the links it makes come off the image's sets."""
+    env, b, i = wp.tid()
+    if b == 0:
+        return
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    width = depth.shape[2]
     box = roi[env]
+    if i < box[0] or i > box[2]:
+        return
     j, j_last = band_rows(box, b, bands)
+    if j > j_last:
+        return
+    width = depth.shape[2]
+    p = j * width + i
+    if labels[env, p] < 0:  # a pixel's mask membership never changes here (unions relink roots only)
+        return
+    z = depth[env, j, i]
+    # A join is left out where a chain already links p to that neighbour (module doc): W in p's run joined its own N
+    # and NE (p's NW and N) where near W's depth; an upper neighbour in the run of one p is linked to (NW for N, N for
+    # NE) is linked through that run.
     links = int(0)
-    if b > 0 and j <= j_last:
-        for i in range(box[0], box[2] + 1):
-            p = j * width + i
-            if labels[env, p] < 0:  # a pixel's mask membership never changes here (unions relink roots only)
-                continue
-            z = depth[env, j, i]
-            # A join is left out where a chain already links p to that neighbour (module doc): W in p's run joined
-            # its own N and NE (p's NW and N) where near W's depth; an upper neighbour in the run of one p is linked
-            # to (NW for N, N for NE) is linked through that run.
-            w_run = bool(False)
-            z_w = float(0.0)
-            nw = bool(False)
-            if i > box[0]:
-                w_run = near_above(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
-                z_w = depth[env, j, i - 1]
-                nw = near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m)
-                if nw and not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
-                    links += unite(labels, env, p, p - width - 1)
-            z_n = depth[env, j - 1, i]
-            n = near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
-            if n:
-                by_w = w_run and wp.abs(z_n - z_w) <= depth_step_m
-                by_nw = nw and wp.abs(z_n - depth[env, j - 1, i - 1]) <= depth_step_m
-                if not (by_w or by_nw):
-                    links += unite(labels, env, p, p - width)
-            if i < box[2]:
-                if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
-                    if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
-                        links += unite(labels, env, p, p - width + 1)
-    band_links[env, b] = links
-
-
-@wp.kernel
-def count_image_sets(
-    env_mask: wp.array[wp.int32],
-    bands: int,
-    band_sets: wp.array2d[wp.int32],
-    band_links: wp.array2d[wp.int32],
-    rows: wp.array2d[wp.int32],
-):
-    """Thread env: the image's components (the bands' sets less the links that joined them) into `rows`' last
-    column."""
-    env = wp.tid()
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
-    total = int(0)
-    for b in range(bands):
-        total += band_sets[env, b] - band_links[env, b]
-    rows[env, rows.shape[1] - 1] = total
+    w_run = bool(False)
+    z_w = float(0.0)
+    nw = bool(False)
+    if i > box[0]:
+        w_run = near_above(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
+        z_w = depth[env, j, i - 1]
+        nw = near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m)
+        if nw and not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
+            links += unite(labels, env, p, p - width - 1)
+    z_n = depth[env, j - 1, i]
+    n = near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
+    if n:
+        by_w = w_run and wp.abs(z_n - z_w) <= depth_step_m
+        by_nw = nw and wp.abs(z_n - depth[env, j - 1, i - 1]) <= depth_step_m
+        if not (by_w or by_nw):
+            links += unite(labels, env, p, p - width)
+    if i < box[2]:
+        if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
+            if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
+                links += unite(labels, env, p, p - width + 1)
+    if links > 0:
+        wp.atomic_sub(sets, env, links)
 
 
 @wp.func
-def numbered(env_mask: wp.array[wp.int32], rows: wp.array2d[wp.int32], env: int) -> bool:
-    """Whether environment env's components are numbered: in the mask, with two or more (`count_image_sets`)."""
+def numbered(env_mask: wp.array[wp.int32], sets: wp.array[wp.int32], env: int) -> bool:
+    """Whether environment env's components are numbered: in the mask, with two or more."""
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return False
-    return rows[env, rows.shape[1] - 1] > 1
+    return sets[env] > 1
 
 
 @wp.kernel
@@ -228,12 +217,13 @@ def count_row_roots(
     env_mask: wp.array[wp.int32],
     width: int,
     rows_per_thread: int,
+    sets: wp.array[wp.int32],
     labels: wp.array2d[wp.int32],
     rows: wp.array2d[wp.int32],
 ):
     """Thread (env, r): the roots (components' first pixels) in each of its rows, into `rows[env, j]`."""
     env, r = wp.tid()
-    if not numbered(env_mask, rows, env):
+    if not numbered(env_mask, sets, env):
         return
     box = roi[env]
     for j in range(box[1] + r, box[3] + 1, rows_per_thread):
@@ -246,40 +236,32 @@ def count_row_roots(
 
 
 @wp.kernel
-def number_components(roi: wp.array[wp.vec4i], env_mask: wp.array[wp.int32], rows: wp.array2d[wp.int32]):
-    """Thread env: each ROI row's count of roots becomes the number of the components before it (raster order)."""
-    env = wp.tid()
-    if not numbered(env_mask, rows, env):
-        return
-    box = roi[env]
-    before = int(0)
-    for j in range(box[1], box[3] + 1):
-        n = rows[env, j]
-        rows[env, j] = before
-        before += n
-
-
-@wp.kernel
 def code_roots(
     roi: wp.array[wp.vec4i],
     env_mask: wp.array[wp.int32],
     width: int,
     rows_per_thread: int,
+    sets: wp.array[wp.int32],
     rows: wp.array2d[wp.int32],
     labels: wp.array2d[wp.int32],
 ):
-    """Thread (env, r): each root of its rows gets its component's code -(k + 2), k its number (at most MAX_BLOBS)."""
+    """Thread (env, r): each root of its rows gets its component's code -(k + 2), k its number in raster order (the
+    roots of the ROI rows above, then those before it in its row; at most MAX_BLOBS)."""
     env, r = wp.tid()
-    if not numbered(env_mask, rows, env):
+    if not numbered(env_mask, sets, env):
         return
     box = roi[env]
+    k = int(0)
+    j_done = box[1]  # the rows counted into k
     for j in range(box[1] + r, box[3] + 1, rows_per_thread):
-        k = rows[env, j]
+        for jj in range(j_done, j):
+            k += rows[env, jj]
         for i in range(box[0], box[2] + 1):
             p = j * width + i
             if labels[env, p] == p:
                 labels[env, p] = -(wp.min(k, MAX_BLOBS) + 2)
                 k += 1
+        j_done = j + 1
 
 
 @wp.kernel
@@ -288,14 +270,14 @@ def sum_component_moments(
     roi: wp.array[wp.vec4i],
     env_mask: wp.array[wp.int32],
     rows_per_thread: int,
-    rows: wp.array2d[wp.int32],
+    sets: wp.array[wp.int32],
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
 ):
     """Thread (env, r): each mask pixel of its rows adds (1, x, y, depth) to its kept component's moments (a pixel
     whose label equals the last one's is of its component: one search a run of them)."""
     env, r = wp.tid()
-    if not numbered(env_mask, rows, env):
+    if not numbered(env_mask, sets, env):
         return
     width = depth.shape[2]
     box = roi[env]
@@ -317,9 +299,8 @@ def sum_component_moments(
 @wp.kernel
 def choose_target_blob(
     env_mask: wp.array[wp.int32],
-    rows: wp.array2d[wp.int32],
-    bands: int,
-    band_acc: wp.array2d[wp.vec4],
+    sets: wp.array[wp.int32],
+    acc: wp.array[wp.vec4],
     rule: int,
     fresh: int,
     min_visible_px: int,
@@ -337,17 +318,14 @@ def choose_target_blob(
     moments: wp.array[wp.vec4],
     blob_count: wp.array[wp.int32],
 ):
-    """Thread env: the selection rule over the numbered components (`choose_blob`); with one, the bands' moments."""
+    """Thread env: the selection rule over the numbered components (`choose_blob`); with one, the image's moments."""
     env = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
             return
-    total = rows[env, rows.shape[1] - 1]
+    total = sets[env]
     if total == 1:
-        acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
-        for b in range(bands):
-            acc = acc + band_acc[env, b]
-        blobs[env, 0] = acc
+        blobs[env, 0] = acc[env]
     count = wp.min(total, MAX_BLOBS)
     choose_blob(env, count, total - count, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
                 intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments,
@@ -374,25 +352,26 @@ def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, t
     dev = color.device
     per = blob_bands(height, n, dev, threads)
     step = depth_step(pcfg)
-    rows = scratch.rows
+    sets, acc = scratch.sets, scratch.acc
+    sets.zero_()
+    acc.zero_()
     wp.launch(label_bands, dim=(n, per),
               inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
                       float(pcfg.min_chroma), step, per, prim_cam, prim_bounds, float(near_clip)],
-              outputs=[labels, blobs, scratch.band_sets, scratch.band_acc], device=dev)
-    wp.launch(join_band_tops, dim=(n, per), inputs=[depth, roi, env_mask, step, per, labels],
-              outputs=[scratch.band_links], device=dev)
-    wp.launch(count_image_sets, dim=n, inputs=[env_mask, per, scratch.band_sets, scratch.band_links],
-              outputs=[rows], device=dev)
-    wp.launch(count_row_roots, dim=(n, per), inputs=[roi, env_mask, width, per, labels], outputs=[rows], device=dev)
-    wp.launch(number_components, dim=n, inputs=[roi, env_mask], outputs=[rows], device=dev)
-    wp.launch(code_roots, dim=(n, per), inputs=[roi, env_mask, width, per, rows], outputs=[labels], device=dev)
-    wp.launch(sum_component_moments, dim=(n, per), inputs=[depth, roi, env_mask, per, rows, labels],
+              outputs=[labels, blobs, sets, acc], device=dev)
+    if per > 1:
+        wp.launch(join_band_tops, dim=(n, per, width), inputs=[depth, roi, env_mask, step, per, labels],
+                  outputs=[sets], device=dev)
+    wp.launch(count_row_roots, dim=(n, per), inputs=[roi, env_mask, width, per, sets, labels],
+              outputs=[scratch.rows], device=dev)
+    wp.launch(code_roots, dim=(n, per), inputs=[roi, env_mask, width, per, sets, scratch.rows], outputs=[labels],
+              device=dev)
+    wp.launch(sum_component_moments, dim=(n, per), inputs=[depth, roi, env_mask, per, sets, labels],
               outputs=[blobs], device=dev)
     wp.launch(choose_target_blob, dim=n,
-              inputs=[env_mask, rows, per, scratch.band_acc, BLOB_RULES[pcfg.blob], int(fresh),
-                      int(pcfg.min_visible_px), float(pcfg.merge_ratio), int(pcfg.merge_hold_frames),
-                      float(pcfg.depth_gate), intrinsics, cam_xform_w, body_q, int(bodies_per_world), int(target_body),
-                      blobs, track, track_held],
+              inputs=[env_mask, sets, acc, BLOB_RULES[pcfg.blob], int(fresh), int(pcfg.min_visible_px),
+                      float(pcfg.merge_ratio), int(pcfg.merge_hold_frames), float(pcfg.depth_gate), intrinsics,
+                      cam_xform_w, body_q, int(bodies_per_world), int(target_body), blobs, track, track_held],
               outputs=[moments, blob_count], device=dev)
 
 
