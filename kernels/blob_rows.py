@@ -9,7 +9,7 @@ environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
    joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
    back); the band's sets and its mask pixels' moments (summed in raster order) added to the image's.
-2. `join_band_tops` (one thread a pixel of the bands' first rows): each joins the row above it (the band before's
+2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band before's
    last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread
    linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
    neighbour in the same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p
@@ -52,9 +52,9 @@ class RowScratch:
         self.rows = wp.zeros((n, height + 1), dtype=wp.int32, device=device)
         """(N, H + 1) each ROI row's count of roots (`count_row_roots`)."""
         self.sets = wp.zeros(n, dtype=wp.int32, device=device)
-        """(N,) the image's components: the bands' sets, less the links that joined them."""
+        """(N,) the image's components: the bands' sets, less the links that joined them (zero between frames)."""
         self.acc = wp.zeros(n, dtype=wp.vec4, device=device)
-        """(N,) the moments of all the image's mask pixels, the bands' sums added up."""
+        """(N,) the moments of all the image's mask pixels, the bands' sums added up (zero between frames)."""
 
 
 @wp.func
@@ -145,38 +145,14 @@ def near_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env:
     return labels[env, q] >= 0 and wp.abs(depth[env, j, i] - z) <= depth_step_m
 
 
-@wp.kernel
-def join_band_tops(
-    depth: wp.array3d[wp.float32],
-    roi: wp.array[wp.vec4i],
-    env_mask: wp.array[wp.int32],
-    depth_step_m: float,
-    bands: int,
-    labels: wp.array2d[wp.int32],
-    sets: wp.array[wp.int32],
-):
-    """Thread (env, b, i): pixel i of band b's first row (b > 0), where a mask pixel, joins its near NW, N and NE
-    neighbours; the links it makes come off the image's sets."""
-    env, b, i = wp.tid()
-    if b == 0:
-        return
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
-    box = roi[env]
-    if i < box[0] or i > box[2]:
-        return
-    j, j_last = band_rows(box, b, bands)
-    if j > j_last:
-        return
-    width = depth.shape[2]
+@wp.func
+def join_pixel_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, box: wp.vec4i, j: int,
+                     i: int, width: int, depth_step_m: float) -> int:
+    """Mask pixel (i, j) joins its near NW, N and NE neighbours, but where a chain already links it to one (module
+    doc): W in p's run joined its own N and NE (p's NW and N) where near W's depth; an upper neighbour in the run of
+    one p is linked to (NW for N, N for NE) is linked through that run. Returns the links made between two sets."""
     p = j * width + i
-    if labels[env, p] < 0:  # a pixel's mask membership never changes here (unions relink roots only)
-        return
     z = depth[env, j, i]
-    # A join is left out where a chain already links p to that neighbour (module doc): W in p's run joined its own N
-    # and NE (p's NW and N) where near W's depth; an upper neighbour in the run of one p is linked to (NW for N, N for
-    # NE) is linked through that run.
     links = int(0)
     w_run = bool(False)
     z_w = float(0.0)
@@ -198,6 +174,37 @@ def join_band_tops(
         if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
             if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
                 links += unite(labels, env, p, p - width + 1)
+    return links
+
+
+@wp.kernel
+def join_band_tops(
+    depth: wp.array3d[wp.float32],
+    roi: wp.array[wp.vec4i],
+    env_mask: wp.array[wp.int32],
+    depth_step_m: float,
+    bands: int,
+    labels: wp.array2d[wp.int32],
+    sets: wp.array[wp.int32],
+):
+    """Thread (env, b), b > 0: each mask pixel of band b's first row joins the row above (`join_pixel_above`); the
+    links made come off the image's sets. (One thread a pixel instead, tried on one H100: 1.5 ms a launch at 262,144
+    environments against 0.44, and slower at 4,096 too.)"""
+    env, b = wp.tid()
+    if b == 0:
+        return
+    if env_mask.shape[0] > 0:
+        if env_mask[env] == 0:
+            return
+    box = roi[env]
+    j, j_last = band_rows(box, b, bands)
+    if j > j_last:
+        return
+    width = depth.shape[2]
+    links = int(0)
+    for i in range(box[0], box[2] + 1):
+        if labels[env, j * width + i] >= 0:  # mask membership never changes here (unions relink roots only)
+            links += join_pixel_above(labels, depth, env, box, j, i, width, depth_step_m)
     if links > 0:
         wp.atomic_sub(sets, env, links)
 
@@ -326,6 +333,8 @@ def choose_target_blob(
     total = sets[env]
     if total == 1:
         blobs[env, 0] = acc[env]
+    sets[env] = 0  # zero for the next frame's bands (no memset a frame)
+    acc[env] = wp.vec4(0.0, 0.0, 0.0, 0.0)
     count = wp.min(total, MAX_BLOBS)
     choose_blob(env, count, total - count, rule, fresh, min_visible_px, merge_ratio, merge_hold_frames, depth_gate,
                 intrinsics, cam_xform_w, body_q, bodies_per_world, target_body, blobs, track, track_held, moments,
@@ -352,15 +361,13 @@ def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, t
     dev = color.device
     per = blob_bands(height, n, dev, threads)
     step = depth_step(pcfg)
-    sets, acc = scratch.sets, scratch.acc
-    sets.zero_()
-    acc.zero_()
+    sets, acc = scratch.sets, scratch.acc  # zero here (`choose_target_blob` leaves them so)
     wp.launch(label_bands, dim=(n, per),
               inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
                       float(pcfg.min_chroma), step, per, prim_cam, prim_bounds, float(near_clip)],
               outputs=[labels, blobs, sets, acc], device=dev)
     if per > 1:
-        wp.launch(join_band_tops, dim=(n, per, width), inputs=[depth, roi, env_mask, step, per, labels],
+        wp.launch(join_band_tops, dim=(n, per), inputs=[depth, roi, env_mask, step, per, labels],
                   outputs=[sets], device=dev)
     wp.launch(count_row_roots, dim=(n, per), inputs=[roi, env_mask, width, per, sets, labels],
               outputs=[scratch.rows], device=dev)
