@@ -45,7 +45,8 @@ def test_tuners_give_their_recorded_numbers():
     assert gradient() == NUMBERS["gradient"], GRADIENT
 
 
-@pytest.mark.parametrize("out", ["results/study_2026-12-15", "results/cpu_study", "results/study_gpu_h200_2026-12-22"])
+@pytest.mark.parametrize("out", ["results/study_2026-12-15", "results/cpu_study", "results/study_gpu_h200_2026-12-22",
+                                 "results/study_gpu_h100_2026-12-22"])
 def test_committed_study_tables_rerender_from_its_evaluations(repo_root, out):
     from newton_servo.study.jobs import StudyConfig
     from newton_servo.study.report import build_tables
