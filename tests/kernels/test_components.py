@@ -32,11 +32,11 @@ class Tracker:
     """The blob rule over a sequence of frames of n environments, its state kept between them; `by_rows`: the row
     kernels (a GPU's) instead of one thread per environment (a CPU's), with `threads` per environment if given."""
 
-    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), by_rows=False, threads=None, **pcfg):
+    def __init__(self, n, rule, k=(20.0, 20.0, W / 2, H / 2), by_rows=False, threads=None, h=H, w=W, **pcfg):
         self.n, self.k, self.cfg, self.by_rows = n, k, PerceptionConfig(blob=rule, **pcfg), by_rows
-        self.threads = threads
-        self.labels = wp.zeros((n, H * W), dtype=wp.int32)
-        self.rows = RowScratch(n, H)
+        self.threads, self.h, self.w = threads, h, w
+        self.labels = wp.zeros((n, h * w), dtype=wp.int32)
+        self.rows = RowScratch(n, h)
         self.blobs = wp.zeros((n, MAX_BLOBS), dtype=wp.vec4)
         self.track = wp.zeros(n, dtype=wp.vec4)
         self.held = wp.zeros(n, dtype=wp.int32)
@@ -46,7 +46,7 @@ class Tracker:
     def __call__(self, mask, depth, roi=None, fresh=False, target_px=None, target_z=2.0):
         n = self.n
         color = np.where(mask, RED, 0).astype(np.uint32)
-        roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32) if roi is None else roi
+        roi = np.tile([0, 0, self.w - 1, self.h - 1], (n, 1)).astype(np.int32) if roi is None else roi
         cam, body_q = _targets(n, target_px, target_z, self.k)
         launch_select_blob(wp.array(color, dtype=wp.uint32), wp.array(depth, dtype=wp.float32),
                            wp.array(roi, dtype=wp.vec4i), wp.empty(0, dtype=wp.int32),
@@ -125,6 +125,25 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step, b
         else:
             assert not got["moments"][e].any()
     assert got["count"].max() > MAX_BLOBS or kind != "grid"  # the grid overflows the kept components
+
+
+@pytest.mark.parametrize("by_rows,threads", [(False, None), (True, 3)], ids=["per-env", "by-rows-3-bands"])
+def test_components_of_a_region_wider_than_64_pixels_match_scipy(by_rows, threads):
+    """Up to 64 columns the bands' first pass keeps the row above's mask as bits; a wider ROI reads the row above's
+    labels instead (as the per-environment kernel always does): scipy's 8-connected components there too (and in a
+    64-wide ROI of the same frames, the bits' widest)."""
+    rng = np.random.default_rng(3)
+    n, h, w = 12, 10, 90
+    mask = rng.random((n, h, w)) < 0.45
+    depth = rng.uniform(1, 4, (n, h, w)).astype(np.float32)
+    roi = np.tile([0, 0, w - 1, h - 1], (n, 1)).astype(np.int32)
+    roi[n // 2:] = [5, 1, 68, h - 1]  # 64 columns
+    got = Tracker(n, "largest", by_rows=by_rows, threads=threads, h=h, w=w, blob_depth_step_m=None)(mask, depth, roi)
+    for e in range(n):
+        x0, y0, x1, y1 = roi[e]
+        sub = np.zeros_like(mask[e])
+        sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
+        assert got["count"][e] == len(_components(sub, depth[e])), e
 
 
 def test_the_row_kernels_give_the_per_environment_kernels_results_bit_for_bit():
