@@ -7,11 +7,10 @@ root is its first pixel in raster order), built in parallel over B bands of the 
 environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 
 1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
-   joining nothing above it, the row above's mask kept as bits), drawing each pixel first where the primitives are
-   given (the frame is then never read back); the band's sets and its mask pixels' moments (summed in raster order)
-   added to the image's.
-2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band
-   before's last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread
+   joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
+   back); the band's sets and its mask pixels' moments (summed in raster order) added to the image's.
+2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band before's
+   last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread
    linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
    neighbour in the same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p
    is linked to N and NE is in N's run. Each union that links two sets comes off the image's sets, which are then
@@ -133,7 +132,7 @@ def label_bands(
         return
     band_sets, band_acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds,
                                           near_clip, intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma,
-                                          depth_step_m, True)
+                                          depth_step_m)
     if band_sets > 0:
         wp.atomic_add(sets, env, band_sets)
         wp.atomic_add(acc, env, band_acc)

@@ -250,17 +250,14 @@ def number_and_choose(env: int, box: wp.vec4i, width: int, depth: wp.array3d[wp.
 def label_mask_rows(env: int, box: wp.vec4i, j_first: int, j_last: int, color: wp.array3d[wp.uint32],
                     depth: wp.array3d[wp.float32], labels: wp.array2d[wp.int32], prim_cam: wp.array2d[CamPrim],
                     prim_bounds: wp.array2d[wp.vec4i], near_clip: float, k: wp.vec4, target_hue_deg: float,
-                    hue_tol_deg: float, min_chroma: float, depth_step_m: float, keep_bits: bool):
+                    hue_tol_deg: float, min_chroma: float, depth_step_m: float):
     """Pass 1 over the ROI `box`'s rows `j_first`..`j_last` (row `j_first` joins nothing above it): union-find over
     the mask, 8-connected: each mask pixel joins those of W, NW, N and NE (the neighbours before it in raster order;
     `join_mask_pixel`). Whether each neighbour is a mask pixel, and its depth, slide along the row in registers (the
-    row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above once. With `keep_bits`
-    (a GPU's bands) and a ROI at most 64 pixels wide the row above's mask is kept as bits while it is drawn, so only
-    its mask pixels' depths are read (on the 2-core CPU, where the row above is in cache, the bits cost more than
-    they save: nearest at 72 % and 74 % of merged with them against 76 % and 77 % without, A B A B). With
-    `prim_cam` (not empty) each pixel is drawn (as `rasterize_rows` does) just before its step, so the pass sees what
-    it would see on the finished frame. Returns the rows' sets (components among them alone) and all their mask
-    pixels' moments (count, sum x, sum y, sum depth), summed in raster order."""
+    row above's NE becomes the next pixel's N, then NW), so each pixel reads the row above once. With `prim_cam` (not
+    empty) each pixel is drawn (as `rasterize_rows` does) just before its step, so the pass sees what it would see on
+    the finished frame. Returns the rows' sets (components among them alone) and all their mask pixels' moments
+    (count, sum x, sum y, sum depth), summed in raster order."""
     width = color.shape[2]
     draw = prim_cam.shape[0] > 0
     n_prims = int(0)
@@ -272,24 +269,15 @@ def label_mask_rows(env: int, box: wp.vec4i, j_first: int, j_last: int, color: w
     last_match = bool(False)  # colour 0 (nothing drawn) never matches
     sets = int(0)
     acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    # the row above's mask pixels as bits (bit k: column box[0] + k), kept from drawing it, where the ROI is at most
-    # 64 wide: the row above's labels are then not read, and its depths only at its mask pixels
-    bits = keep_bits and box[2] - box[0] < 64
-    above = wp.uint64(0)
     for j in range(j_first, j_last + 1):
         up = j > j_first
-        row = wp.uint64(0)
         m_nw = bool(False)
         z_nw = float(0.0)
         m_n = bool(False)
         z_n = float(0.0)
         if up and box[0] <= box[2]:
-            if bits:
-                m_n = (above & wp.uint64(1)) != wp.uint64(0)
-            else:
-                m_n = labels[env, (j - 1) * width + box[0]] >= 0
-            if m_n:
-                z_n = depth[env, j - 1, box[0]]
+            m_n = labels[env, (j - 1) * width + box[0]] >= 0
+            z_n = depth[env, j - 1, box[0]]
         m_w = bool(False)
         z_w = float(0.0)
         root_w = int(-1)  # W's root, while W is a mask pixel
@@ -298,12 +286,8 @@ def label_mask_rows(env: int, box: wp.vec4i, j_first: int, j_last: int, color: w
             m_ne = bool(False)
             z_ne = float(0.0)
             if up and i < box[2]:
-                if bits:
-                    m_ne = ((above >> wp.uint64(i + 1 - box[0])) & wp.uint64(1)) != wp.uint64(0)
-                else:
-                    m_ne = labels[env, p - width + 1] >= 0
-                if m_ne:
-                    z_ne = depth[env, j - 1, i + 1]
+                m_ne = labels[env, p - width + 1] >= 0
+                z_ne = depth[env, j - 1, i + 1]
             c = wp.uint32(0)
             z = float(0.0)
             if draw:
@@ -331,13 +315,10 @@ def label_mask_rows(env: int, box: wp.vec4i, j_first: int, j_last: int, color: w
                 acc = acc + wp.vec4(1.0, float(i) + 0.5, float(j) + 0.5, z)
                 m_w = True
                 z_w = z
-                if bits:
-                    row = row | (wp.uint64(1) << wp.uint64(i - box[0]))
             m_nw = m_n
             z_nw = z_n
             m_n = m_ne
             z_n = z_ne
-        above = row
     return sets, acc
 
 
@@ -389,7 +370,7 @@ def select_target_blob(
     width = color.shape[2]
     box = roi[env]
     sets, acc = label_mask_rows(env, box, box[1], box[3], color, depth, labels, prim_cam, prim_bounds, near_clip,
-                                intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m, False)
+                                intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
     if sets <= 1:  # the one component's moments: the sums above, the additions pass 2 would make, in its order
         if sets == 1:
             blobs[env, 0] = acc

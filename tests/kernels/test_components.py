@@ -129,9 +129,9 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step, b
 
 @pytest.mark.parametrize("by_rows,threads", [(False, None), (True, 3)], ids=["per-env", "by-rows-3-bands"])
 def test_components_of_a_region_wider_than_64_pixels_match_scipy(by_rows, threads):
-    """Up to 64 columns the bands' first pass keeps the row above's mask as bits; a wider ROI reads the row above's
-    labels instead (as the per-environment kernel always does): scipy's 8-connected components there too (and in a
-    64-wide ROI of the same frames, the bits' widest)."""
+    """ROIs wider than the 64-pixel frames of the default camera (90 and 64 columns): scipy's 8-connected components
+    (a variant that kept the row above's mask as 64 bits was tried and measured slower; this test guarded its
+    fallback past 64 columns and stays as one of a wide frame)."""
     rng = np.random.default_rng(3)
     n, h, w = 12, 10, 90
     mask = rng.random((n, h, w)) < 0.45
