@@ -199,9 +199,9 @@ class RasterPerception(Perception):
         )
 
     def render_blob(self, state, cam_xform_w, env_mask, fresh: bool) -> None:
-        """The blob kernels draw the frame as they label it (`launch_select_blob` with the projected primitives;
-        equal to `render` then the blob kernels, bit for bit): one thread per environment on a CPU, by bands on a
-        GPU."""
+        """The blob kernels draw the frame as they label it (`launch_select_blob` with the projected primitives): one
+        thread per environment on a CPU (equal to `render` then the blob kernel, bit for bit), by bands on a GPU (the
+        same frame and components; tests/sim/test_cues.py runs them on the CPU against the CPU's)."""
         sv = self.servo
         launch_project_primitives(
             cam_xform_w, self.intrinsics, state.body_q, sv.bodies_per_world, sv.prims, self.target_scale,
