@@ -9,9 +9,9 @@ environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
    joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
    back); the band's sets and its mask pixels' moments (summed in raster order) added to the image's.
-2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band before's
-   last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another thread
-   linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
+2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band
+   before's last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another
+   thread linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
    neighbour in the same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p
    is linked to N and NE is in N's run. Each union that links two sets comes off the image's sets, which are then
    its components. With none or one (most frames) the image's moments are the component's, and the numbering below
@@ -49,8 +49,8 @@ class RowScratch:
     """The band kernels' scratch for n environments of `height` rows."""
 
     def __init__(self, n: int, height: int, device=None):
-        self.rows = wp.zeros((n, height + 1), dtype=wp.int32, device=device)
-        """(N, H + 1) each ROI row's count of roots (`count_row_roots`)."""
+        self.rows = wp.zeros((n, height), dtype=wp.int32, device=device)
+        """(N, H) each ROI row's count of roots (`count_row_roots`)."""
         self.sets = wp.zeros(n, dtype=wp.int32, device=device)
         """(N,) the image's components: the bands' sets, less the links that joined them (zero between frames)."""
         self.acc = wp.zeros(n, dtype=wp.vec4, device=device)

@@ -11,6 +11,10 @@ from newton_servo.config import SceneConfig
 from newton_servo.sim.scene import DistractorSpec, SceneSpec, author_scene
 
 MOUNT = np.array([0.06, 0.0, 0.0])
+OCCLUDER = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5), color=(0.5, 0.5, 0.5))
+"""A grey box that crosses the target's pixels as the drones move (the moving-scene tests below)."""
+DECOY = DistractorSpec(name="Decoy", shape="sphere", size_m=0.2, position_m=(3.0, -0.4, 1.6), color=(1.0, 0.0, 0.0))
+"""A same-colour sphere near the target, so the mask has two components in places."""
 
 
 def cue_px(env):
@@ -122,10 +126,7 @@ def test_the_one_pass_frame_and_cue_equal_the_two_kernels(tmp_path, blob):
 
     from newton_servo.sim.perception import Perception
 
-    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
-                              color=(0.5, 0.5, 0.5))
-    decoy = DistractorSpec(name="Decoy", shape="sphere", size_m=0.2, position_m=(3.0, -0.4, 1.6), color=(1.0, 0.0, 0.0))
-    scene = _scene_with(tmp_path, "mixed.usda", distractors=(occluder, decoy))
+    scene = _scene_with(tmp_path, "mixed.usda", distractors=(OCCLUDER, DECOY))
 
     def run(one_pass: bool):
         env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False, "perception.blob": blob})
@@ -163,10 +164,7 @@ def test_the_band_kernels_drawing_as_they_label_give_the_per_environment_kernels
     bit for bit, with 4 or one a row (48) sums of the same pixels in another order."""
     import torch
 
-    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
-                              color=(0.5, 0.5, 0.5))
-    decoy = DistractorSpec(name="Decoy", shape="sphere", size_m=0.2, position_m=(3.0, -0.4, 1.6), color=(1.0, 0.0, 0.0))
-    scene = _scene_with(tmp_path, "bands.usda", distractors=(occluder, decoy))
+    scene = _scene_with(tmp_path, "bands.usda", distractors=(OCCLUDER, DECOY))
 
     def run(by_bands: bool):
         env = make_env(24, "cpu", **scene, **{"sim.cpu_graph": False, "perception.blob": "nearest",
@@ -209,9 +207,7 @@ def test_several_rasteriser_threads_an_environment_draw_the_same_frame(tmp_path,
 
     assert raster_threads(48, 4096) == 48 and raster_threads(48, 262144) == 8 and raster_threads(48, 1 << 22) == 8
     assert raster_threads(48, 65536) == 16 and raster_threads(48, 16384) == 48
-    occluder = DistractorSpec(name="Occluder", shape="box", size_m=0.3, position_m=(2.0, 0.3, 1.5),
-                              color=(0.5, 0.5, 0.5))
-    scene = _scene_with(tmp_path, "occluded.usda", distractors=(occluder,))
+    scene = _scene_with(tmp_path, "occluded.usda", distractors=(OCCLUDER,))
     original = perception.launch_rasterize_primitives
 
     def run(threads: int):
