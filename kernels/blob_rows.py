@@ -8,14 +8,12 @@ environment, band b the b-th of B near-equal runs of consecutive ROI rows):
 
 1. `label_bands`: each band's own pass 1 (`label_mask_rows`, the per-environment kernel's, the band's first row
    joining nothing above it), drawing each pixel first where the primitives are given (the frame is then never read
-   back); the band's sets and its mask pixels' moments (summed in raster order) added to the image's.
-2. `join_band_tops` (one thread a band): each mask pixel of the bands' first rows joins the row above it (the band
-   before's last) with Playne and Hawick's lock-free union (atomic min on the larger root; retried where another
-   thread linked it first), except where a chain of joins made elsewhere already links the two: a neighbour its W
-   neighbour in the same run joined (being near W's depth too), N where p joins NW and N is in NW's run, NE where p
-   is linked to N and NE is in N's run. Each union that links two sets comes off the image's sets, which are then
-   its components. With none or one (most frames) the image's moments are the component's, and the numbering below
-   returns at once.
+   back); the band's sets (kept per band) and its mask pixels' moments (summed in raster order) added to the image's.
+2. `join_band_tops` (`newton_servo.kernels.band_joins`, one thread a band): the bands' first rows join the row
+   above (the band before's last) with a lock-free union; where the bands on both sides are one set each (a target's
+   blob, most frames) one near pair joins them. Each union that links two sets comes off the image's sets, which are
+   then its components. With none or one (most frames) the image's moments are the component's, and the numbering
+   below returns at once.
 3. `count_row_roots`, `code_roots`: the roots of each row counted, then each root's label set to its component's
    code, -(k + 2), k its number in raster order (the rows above's counts, then the row's roots before it; at most
    `MAX_BLOBS`: components past the kept ones share one code and are left out).
@@ -32,6 +30,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from newton_servo.kernels.band_joins import band_rows, join_band_tops
 from newton_servo.kernels.components import (
     BLOB_RULES,
     MAX_BLOBS,
@@ -50,50 +49,12 @@ class RowScratch:
 
     def __init__(self, n: int, height: int, device=None):
         self.rows = wp.zeros((n, height), dtype=wp.int32, device=device)
-        """(N, H) each ROI row's count of roots (`count_row_roots`)."""
+        """(N, H) the bands' own sets (band b's at b, `label_bands`), then each ROI row's count of roots
+        (`count_row_roots`, after the joins have read the bands')."""
         self.sets = wp.zeros(n, dtype=wp.int32, device=device)
         """(N,) the image's components: the bands' sets, less the links that joined them (zero between frames)."""
         self.acc = wp.zeros(n, dtype=wp.vec4, device=device)
         """(N,) the moments of all the image's mask pixels, the bands' sums added up (zero between frames)."""
-
-
-@wp.func
-def unite(labels: wp.array2d[wp.int32], env: int, a: int, b: int) -> int:
-    """Lock-free union of the sets of pixels a and b: the larger root links to the smaller by an atomic min; where
-    another thread linked it first, go on from the root it now has. Returns 1 where it linked two sets (a link made
-    while the larger was still a root: the smaller, a root when found, can since only have linked to a smaller one,
-    so the two were apart), 0 where they were one already."""
-    ra = int(a)
-    rb = int(b)
-    linked = int(0)
-    done = bool(False)
-    while not done:
-        ra = find_root(labels, env, ra)
-        rb = find_root(labels, env, rb)
-        if ra < rb:
-            old = wp.atomic_min(labels, env, rb, ra)
-            done = old == rb
-            rb = old
-        elif rb < ra:
-            old = wp.atomic_min(labels, env, ra, rb)
-            done = old == ra
-            ra = old
-        else:
-            return linked
-        if done:
-            linked = 1
-    return linked
-
-
-@wp.func
-def band_rows(box: wp.vec4i, b: int, bands: int):
-    """Band b's first and last ROI rows, of `bands` near-equal runs of consecutive rows (first > last: empty)."""
-    h = box[3] - box[1] + 1
-    size = int(0)
-    if h > 0:
-        size = (h + bands - 1) // bands
-    j_first = box[1] + b * size
-    return j_first, wp.min(j_first + size - 1, box[3])
 
 
 @wp.kernel
@@ -114,11 +75,12 @@ def label_bands(
     near_clip: float,
     labels: wp.array2d[wp.int32],
     blobs: wp.array2d[wp.vec4],
+    band_sets: wp.array2d[wp.int32],
     sets: wp.array[wp.int32],
     acc: wp.array[wp.vec4],
 ):
-    """Thread (env, b): band b's pass 1 (`label_mask_rows`; drawn as it goes with `prim_cam`); its sets and moments
-    added to the image's (`sets`, `acc`, zeroed before)."""
+    """Thread (env, b): band b's pass 1 (`label_mask_rows`; drawn as it goes with `prim_cam`); its sets into
+    `band_sets[env, b]`, and its sets and moments added to the image's (`sets`, `acc`, zeroed before)."""
     env, b = wp.tid()
     if env_mask.shape[0] > 0:
         if env_mask[env] == 0:
@@ -129,84 +91,14 @@ def label_bands(
     box = roi[env]
     j_first, j_last = band_rows(box, b, bands)
     if j_first > j_last:
+        band_sets[env, b] = 0
         return
-    band_sets, band_acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds,
-                                          near_clip, intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma,
-                                          depth_step_m)
-    if band_sets > 0:
-        wp.atomic_add(sets, env, band_sets)
+    own, band_acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds, near_clip,
+                                    intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
+    band_sets[env, b] = own
+    if own > 0:
+        wp.atomic_add(sets, env, own)
         wp.atomic_add(acc, env, band_acc)
-
-
-@wp.func
-def near_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, q: int, j: int, i: int,
-               z: float, depth_step_m: float) -> bool:
-    """Whether pixel q (row j, column i) is in the mask and within `depth_step_m` of depth z."""
-    return labels[env, q] >= 0 and wp.abs(depth[env, j, i] - z) <= depth_step_m
-
-
-@wp.func
-def join_pixel_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, box: wp.vec4i, j: int,
-                     i: int, width: int, depth_step_m: float) -> int:
-    """Mask pixel (i, j) joins its near NW, N and NE neighbours, but where a chain already links it to one (module
-    doc): W in p's run joined its own N and NE (p's NW and N) where near W's depth; an upper neighbour in the run of
-    one p is linked to (NW for N, N for NE) is linked through that run. Returns the links made between two sets."""
-    p = j * width + i
-    z = depth[env, j, i]
-    links = int(0)
-    w_run = bool(False)
-    z_w = float(0.0)
-    nw = bool(False)
-    if i > box[0]:
-        w_run = near_above(labels, depth, env, p - 1, j, i - 1, z, depth_step_m)
-        z_w = depth[env, j, i - 1]
-        nw = near_above(labels, depth, env, p - width - 1, j - 1, i - 1, z, depth_step_m)
-        if nw and not (w_run and wp.abs(depth[env, j - 1, i - 1] - z_w) <= depth_step_m):
-            links += unite(labels, env, p, p - width - 1)
-    z_n = depth[env, j - 1, i]
-    n = near_above(labels, depth, env, p - width, j - 1, i, z, depth_step_m)
-    if n:
-        by_w = w_run and wp.abs(z_n - z_w) <= depth_step_m
-        by_nw = nw and wp.abs(z_n - depth[env, j - 1, i - 1]) <= depth_step_m
-        if not (by_w or by_nw):
-            links += unite(labels, env, p, p - width)
-    if i < box[2]:
-        if near_above(labels, depth, env, p - width + 1, j - 1, i + 1, z, depth_step_m):
-            if not (n and wp.abs(depth[env, j - 1, i + 1] - z_n) <= depth_step_m):
-                links += unite(labels, env, p, p - width + 1)
-    return links
-
-
-@wp.kernel
-def join_band_tops(
-    depth: wp.array3d[wp.float32],
-    roi: wp.array[wp.vec4i],
-    env_mask: wp.array[wp.int32],
-    depth_step_m: float,
-    bands: int,
-    labels: wp.array2d[wp.int32],
-    sets: wp.array[wp.int32],
-):
-    """Thread (env, b), b > 0: each mask pixel of band b's first row joins the row above (`join_pixel_above`); the
-    links made come off the image's sets. (One thread a pixel instead, tried on one H100: 1.5 ms a launch at 262,144
-    environments against 0.44, and slower at 4,096 too.)"""
-    env, b = wp.tid()
-    if b == 0:
-        return
-    if env_mask.shape[0] > 0:
-        if env_mask[env] == 0:
-            return
-    box = roi[env]
-    j, j_last = band_rows(box, b, bands)
-    if j > j_last:
-        return
-    width = depth.shape[2]
-    links = int(0)
-    for i in range(box[0], box[2] + 1):
-        if labels[env, j * width + i] >= 0:  # mask membership never changes here (unions relink roots only)
-            links += join_pixel_above(labels, depth, env, box, j, i, width, depth_step_m)
-    if links > 0:
-        wp.atomic_sub(sets, env, links)
 
 
 @wp.func
@@ -365,9 +257,9 @@ def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, t
     wp.launch(label_bands, dim=(n, per),
               inputs=[color, depth, roi, env_mask, intrinsics, float(target_hue_deg), float(pcfg.hue_tolerance_deg),
                       float(pcfg.min_chroma), step, per, prim_cam, prim_bounds, float(near_clip)],
-              outputs=[labels, blobs, sets, acc], device=dev)
+              outputs=[labels, blobs, scratch.rows, sets, acc], device=dev)
     if per > 1:
-        wp.launch(join_band_tops, dim=(n, per), inputs=[depth, roi, env_mask, step, per, labels],
+        wp.launch(join_band_tops, dim=(n, per), inputs=[depth, roi, env_mask, step, per, scratch.rows, labels],
                   outputs=[sets], device=dev)
     wp.launch(count_row_roots, dim=(n, per), inputs=[roi, env_mask, width, per, sets, labels],
               outputs=[scratch.rows], device=dev)

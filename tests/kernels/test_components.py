@@ -146,6 +146,52 @@ def test_components_of_a_region_wider_than_64_pixels_match_scipy(by_rows, thread
         assert got["count"][e] == len(_components(sub, depth[e])), e
 
 
+def _blobs(rng, n):
+    """Masks of 1-3 discs each (radius 1-5 px, one of three depths), and a few of two one-pixel diagonal lines that
+    meet or pass at one corner: bands of one set each on both sides of most band edges, the joins' short cut."""
+    jj, ii = np.mgrid[:H, :W]
+    mask, depth = np.zeros((n, H, W), bool), np.full((n, H, W), 9.0, np.float32)
+    for e in range(n):
+        if e % 8 == 7:  # two diagonals, touching at a corner or a pixel apart
+            j0, gap = rng.integers(2, H - 4), rng.integers(0, 2)
+            for t in range(4):
+                mask[e, j0 - t, 3 + t] = True
+                mask[e, j0 + 1 + t, 3 + gap + 4 + t] = True
+            depth[e][mask[e]] = 2.0
+            continue
+        for _ in range(rng.integers(1, 4)):
+            cy, cx, r = rng.uniform(0, H), rng.uniform(0, W), rng.uniform(1.0, 5.0)
+            disc = (jj + 0.5 - cy) ** 2 + (ii + 0.5 - cx) ** 2 <= r * r
+            mask[e] |= disc
+            depth[e][disc] = rng.choice([1.5, 2.0, 3.0])
+    return mask, depth
+
+
+@pytest.mark.parametrize("threads", [3, 5, H], ids=["3-bands", "5-bands", "a-band-a-row"])
+@pytest.mark.parametrize("step", [None, 0.3], ids=["mask-only", "depth-step"])
+def test_the_bands_joins_of_blobs_match_scipy(threads, step):
+    """Blobs (discs, some touching, at one of three depths; diagonals that meet at a corner across a band edge): the
+    bands' components against scipy's (or the depth-step search's). Here most band edges have one set on each side,
+    where the joins take their first near pair and stop; a join that looked only straight up, or missed a pair, or
+    linked the sets twice, miscounts."""
+    rng = np.random.default_rng(19 + threads)
+    n = 64
+    mask, depth = _blobs(rng, n)
+    roi = np.tile([0, 0, W - 1, H - 1], (n, 1)).astype(np.int32)
+    roi[1::4] = [2, 1, 13, 10]
+    got = _run(mask, depth, roi, "largest", True, threads, blob_depth_step_m=step)
+    per_env = _run(mask, depth, roi, "largest", False, None, blob_depth_step_m=step)
+    for e in range(n):
+        x0, y0, x1, y1 = roi[e]
+        sub = np.zeros_like(mask[e])
+        sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
+        comps = _components(sub, depth[e], step)
+        assert got["count"][e] == len(comps), e
+        np.testing.assert_allclose(got["blobs"][e, :len(comps)], np.array(comps).reshape(-1, 4), rtol=1e-5)
+    np.testing.assert_array_equal(got["count"], per_env["count"])
+    assert (got["count"] == 1).sum() > n // 4 and got["count"].max() >= 2
+
+
 def test_the_row_kernels_give_the_per_environment_kernels_results_bit_for_bit():
     """Both paths over 30 frames of 48 environments, nearest, with ROIs, depth steps and blobs that move, merge and
     part (random squares at two depths on sparse noise): the same moments, components, counts and tracks, exactly."""
@@ -174,12 +220,14 @@ def test_the_row_kernels_give_the_per_environment_kernels_results_bit_for_bit():
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="CUDA only")
 def test_the_row_kernels_on_a_gpu_give_the_cpus_components():
-    """On CUDA (the row kernels, the default there) against the CPU's per-environment kernel: the same counts,
-    components and tracks, the moments equal up to the order of their atomic sums."""
+    """On CUDA (the row kernels, the default there) against the CPU's per-environment kernel, on random masks and on
+    blobs: the same counts, components and tracks, the moments equal up to the order of their atomic sums."""
     rng = np.random.default_rng(11)
     n = 256
     mask = rng.random((n, H, W)) < 0.45
     depth = (1.0 + 0.25 * rng.integers(0, 3, (n, H, W))).astype(np.float32)
+    blobs, blob_depth = _blobs(rng, n)  # the second half: blobs (the joins' short cut between single sets)
+    mask[n // 2:], depth[n // 2:] = blobs[n // 2:], blob_depth[n // 2:]
     got = {}
     for dev in ("cpu", "cuda:0"):
         with wp.ScopedDevice(dev):
