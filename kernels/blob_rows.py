@@ -40,7 +40,7 @@ from newton_servo.kernels.components import (
     label_mask_rows,
     launch_select_target_blob,
 )
-from newton_servo.kernels.cues import raster_threads
+from newton_servo.kernels.cues import RASTER_THREADS
 from newton_servo.kernels.rasterize import CamPrim
 
 
@@ -233,12 +233,24 @@ def choose_target_blob(
                 blob_count)
 
 
+MIN_BANDS = 16
+"""On a GPU, the fewest bands an environment of the default rule (`blob_bands`): one H100, 2026-12-24, nearest at
+262,144 environments with 8, 16 and 48 bands: 70 %, 73 % and 57 % of merged's env-steps/s (the joins' short cut made
+more bands cheap; `results/gpu_h100_2026-12-24_joins/`)."""
+
+
+def gpu_bands(height: int, num_envs: int) -> int:
+    """The default bands an environment on a GPU: the rasteriser's count of rows a frame (`RASTER_THREADS` threads in
+    all: one a row at 4,096 environments of 48 rows) but at least `MIN_BANDS` (and at most one a row)."""
+    return min(height, max(MIN_BANDS, -(-RASTER_THREADS // max(num_envs, 1))))
+
+
 def blob_bands(height: int, num_envs: int, device, threads: int | None = None) -> int:
-    """Bands (threads) an environment of the band kernels: `threads` (at most one a row), else the rasteriser's rule
-    on a GPU (`raster_threads`) and one on a CPU."""
+    """Bands (threads) an environment of the band kernels: `threads` (at most one a row), else `gpu_bands` on a GPU
+    and one on a CPU."""
     if threads:
         return min(height, int(threads))
-    return raster_threads(height, num_envs) if wp.get_device(device).is_cuda else 1
+    return gpu_bands(height, num_envs) if wp.get_device(device).is_cuda else 1
 
 
 def launch_select_target_blob_by_rows(color, depth, roi, env_mask, intrinsics, target_hue_deg, pcfg, fresh: bool,

@@ -10,7 +10,7 @@ import warp as wp
 from scipy import ndimage
 
 from newton_servo.config import PerceptionConfig
-from newton_servo.kernels.blob_rows import RowScratch, launch_select_blob
+from newton_servo.kernels.blob_rows import MIN_BANDS, RowScratch, gpu_bands, launch_select_blob
 from newton_servo.kernels.components import MAX_BLOBS
 from newton_servo.sim.model import pack_rgb
 
@@ -216,6 +216,14 @@ def test_the_row_kernels_give_the_per_environment_kernels_results_bit_for_bit():
             else:
                 np.testing.assert_array_equal(got[1][key], got[0][key], err_msg=f"{key} {frame}")
         assert got[0]["count"].max() > 1
+
+
+def test_the_default_bands_on_a_gpu_are_one_a_row_at_4096_and_never_below_16():
+    """`gpu_bands`: 48 bands of one row at 4,096 environments of 48 rows, 16 at 262,144 and beyond (the rasteriser's
+    rule gives 8 there; 16 measured faster with the joins' short cut), never more than the rows."""
+    assert MIN_BANDS == 16
+    assert [gpu_bands(48, n) for n in (1, 4096, 16384, 65536, 262144, 1 << 22)] == [48, 48, 48, 16, 16, 16]
+    assert gpu_bands(12, 262144) == 12
 
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="CUDA only")
