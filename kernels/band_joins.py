@@ -94,8 +94,9 @@ def join_pixel_above(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32]
 def join_first_near_pair(labels: wp.array2d[wp.int32], depth: wp.array3d[wp.float32], env: int, box: wp.vec4i, j: int,
                          width: int, depth_step_m: float) -> int:
     """The first mask pixel of row j (in raster order) with a near mask neighbour NW, N or NE joins it, and no other:
-    where the bands on either side of the row's top edge are one set each, one such pair joins them. Returns 1 where
-    it linked two sets (0: none near, or another band's joins linked them first)."""
+    where the bands on either side of the row's top edge are one set each, one such pair joins them (every path
+    between the two bands crosses this edge, so no other band's join links them). Returns the links made: 1, or 0
+    where no pair is near."""
     for i in range(box[0], box[2] + 1):
         p = j * width + i
         if labels[env, p] >= 0:
