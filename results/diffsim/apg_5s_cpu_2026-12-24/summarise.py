@@ -1,4 +1,4 @@
-"""Print the table of the APG runs in this folder (one sub-folder a run: config.json, curves.csv, train.log,
+"""Print the table of the APG runs in this folder (one sub-folder a run: config.json, train.log,
 eval_hard_static.json), the paper's level counted with the study's own rule (`newton_servo.study.diffsim`)."""
 
 import json
