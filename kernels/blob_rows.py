@@ -40,7 +40,7 @@ from newton_servo.kernels.components import (
     label_mask_rows,
     launch_select_target_blob,
 )
-from newton_servo.kernels.cues import RASTER_THREADS
+from newton_servo.kernels.cues import raster_threads
 from newton_servo.kernels.rasterize import CamPrim
 
 
@@ -90,8 +90,7 @@ def label_bands(
             blobs[env, k] = wp.vec4(0.0, 0.0, 0.0, 0.0)
     box = roi[env]
     j_first, j_last = band_rows(box, b, bands)
-    if j_first > j_last:
-        band_sets[env, b] = 0
+    if j_first > j_last:  # an empty band: so is every band after it, whose joins return before reading its sets
         return
     own, band_acc = label_mask_rows(env, box, j_first, j_last, color, depth, labels, prim_cam, prim_bounds, near_clip,
                                     intrinsics[env], target_hue_deg, hue_tol_deg, min_chroma, depth_step_m)
@@ -240,9 +239,9 @@ more bands cheap; `results/gpu_h100_2026-12-24_joins/`)."""
 
 
 def gpu_bands(height: int, num_envs: int) -> int:
-    """The default bands an environment on a GPU: the rasteriser's count of rows a frame (`RASTER_THREADS` threads in
-    all: one a row at 4,096 environments of 48 rows) but at least `MIN_BANDS` (and at most one a row)."""
-    return min(height, max(MIN_BANDS, -(-RASTER_THREADS // max(num_envs, 1))))
+    """The default bands an environment on a GPU: the rasteriser's threads an environment (`raster_threads`: one a row
+    at 4,096 environments of 48 rows) but at least `MIN_BANDS` (and at most one a row)."""
+    return min(height, max(MIN_BANDS, raster_threads(height, num_envs)))
 
 
 def blob_bands(height: int, num_envs: int, device, threads: int | None = None) -> int:

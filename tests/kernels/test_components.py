@@ -89,6 +89,14 @@ def _components(mask, depth, step=None):
     return [m for _, m in sorted(comps, key=lambda t: t[0])]
 
 
+def _roi_components(mask, depth, roi, step=None):
+    """`_components` of one environment's mask inside its ROI (x0, y0, x1, y1 inclusive): nothing outside counts."""
+    x0, y0, x1, y1 = roi
+    sub = np.zeros_like(mask)
+    sub[y0:y1 + 1, x0:x1 + 1] = mask[y0:y1 + 1, x0:x1 + 1]
+    return _components(sub, depth, step)
+
+
 @pytest.mark.parametrize("by_rows,threads", [(False, None), (True, None), (True, 3), (True, H)],
                          ids=["per-env", "by-rows", "by-rows-3-bands", "by-rows-a-band-a-row"])
 @pytest.mark.parametrize("kind,density,step", [("random", 0.15, None), ("random", 0.35, None), ("random", 0.55, None),
@@ -112,10 +120,7 @@ def test_components_match_scipy_label_with_8_connectivity(kind, density, step, b
     roi[n // 2:] = [3, 2, 12, 9]  # the second half: a ROI inside the frame (nothing outside it counts)
     got = _run(mask, depth, roi, "largest", by_rows, threads, blob_depth_step_m=step)
     for e in range(n):
-        x0, y0, x1, y1 = roi[e]
-        sub = np.zeros_like(mask[e])
-        sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
-        comps = _components(sub, depth[e], step)
+        comps = _roi_components(mask[e], depth[e], roi[e], step)
         assert got["count"][e] == len(comps)
         kept = comps[:MAX_BLOBS]
         np.testing.assert_allclose(got["blobs"][e, :len(kept)], np.array(kept).reshape(-1, 4), rtol=1e-5)
@@ -140,10 +145,7 @@ def test_components_of_a_region_wider_than_64_pixels_match_scipy(by_rows, thread
     roi[n // 2:] = [5, 1, 68, h - 1]  # 64 columns
     got = Tracker(n, "largest", by_rows=by_rows, threads=threads, h=h, w=w, blob_depth_step_m=None)(mask, depth, roi)
     for e in range(n):
-        x0, y0, x1, y1 = roi[e]
-        sub = np.zeros_like(mask[e])
-        sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
-        assert got["count"][e] == len(_components(sub, depth[e])), e
+        assert got["count"][e] == len(_roi_components(mask[e], depth[e], roi[e])), e
 
 
 def _blobs(rng, n):
@@ -182,10 +184,7 @@ def test_the_bands_joins_of_blobs_match_scipy(threads, step):
     got = _run(mask, depth, roi, "largest", True, threads, blob_depth_step_m=step)
     per_env = _run(mask, depth, roi, "largest", False, None, blob_depth_step_m=step)
     for e in range(n):
-        x0, y0, x1, y1 = roi[e]
-        sub = np.zeros_like(mask[e])
-        sub[y0:y1 + 1, x0:x1 + 1] = mask[e, y0:y1 + 1, x0:x1 + 1]
-        comps = _components(sub, depth[e], step)
+        comps = _roi_components(mask[e], depth[e], roi[e], step)
         assert got["count"][e] == len(comps), e
         np.testing.assert_allclose(got["blobs"][e, :len(comps)], np.array(comps).reshape(-1, 4), rtol=1e-5)
     np.testing.assert_array_equal(got["count"], per_env["count"])
