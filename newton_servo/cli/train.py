@@ -135,9 +135,17 @@ def _train_apg(cfg, run_dir: pathlib.Path, args) -> int:
         raise ConfigError("--algorithm apg runs are short and not resumable; start a new --run-dir")
     print(f"[newton-servo] {cfg.algorithm.upper()}, {cfg.env.num_envs} envs on {cfg.env.device}, windows of "
           f"{cfg.apg.horizon} steps, {cfg.total_iterations} iterations ({cfg.env_steps_total():,} env-steps) -> {run_dir}", flush=True)
-    result = train_apg(cfg, run_dir, print_every=args.print_every)
-    print(f"[newton-servo] trained in {result.train_wall_s:.1f} s ({result.iterations} iterations, "
-          f"{result.env_steps:,} env-steps); policy exported to {run_dir}/policy.onnx", flush=True)
+    if cfg.apg.attempts_time_s > 0.0:
+        from newton_servo.evaluation.apg_attempts import train_apg_attempts  # noqa: PLC0415 (defers newton)
+
+        res = train_apg_attempts(cfg, run_dir, print_every=args.print_every)
+        print(f"[newton-servo] trained in {res.train_wall_s:.1f} s ({len(res.attempts)} attempts, attempt "
+              f"{res.chosen} chosen; {res.env_steps:,} env-steps of training and {res.validation_env_steps:,} of "
+              f"validation); policy exported to {run_dir}/policy.onnx", flush=True)
+    else:
+        result = train_apg(cfg, run_dir, print_every=args.print_every)
+        print(f"[newton-servo] trained in {result.train_wall_s:.1f} s ({result.iterations} iterations, "
+              f"{result.env_steps:,} env-steps); policy exported to {run_dir}/policy.onnx", flush=True)
     if args.eval_episodes > 0:
         label = cfg.algorithm.upper()
         evaluation = evaluate_trained_run(run_dir, cfg.env, label, args.eval_episodes, args.eval_runs)

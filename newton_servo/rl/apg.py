@@ -63,6 +63,14 @@ def apg_supported(cfg: TrainConfig) -> None:
                         (a.height_pull >= 0.0, f"apg.height_pull must be >= 0, got {a.height_pull}"),
                         (a.center_pull >= 0.0, f"apg.center_pull must be >= 0, got {a.center_pull}"),
                         (a.exploration_std >= 0.0, f"apg.exploration_std must be >= 0, got {a.exploration_std}"),
+                        (a.attempts_time_s >= 0.0, f"apg.attempts_time_s must be >= 0, got {a.attempts_time_s}"),
+                        (a.attempts_time_s == 0.0 or a.time_limit_s > 0.0,
+                         "apg.attempts_time_s needs apg.time_limit_s > 0 (each attempt's own limit)"),
+                        (a.validation_episodes >= 1,
+                         f"apg.validation_episodes must be at least 1, got {a.validation_episodes}"),
+                        (0.0 <= a.validation_success <= 1.0 and 0.0 <= a.validation_survival <= 1.0,
+                         "apg.validation_success and apg.validation_survival must be in [0, 1], got "
+                         f"{a.validation_success}, {a.validation_survival}"),
                         (0.0 <= a.final_lr_fraction <= 1.0,
                          f"apg.final_lr_fraction must be in [0, 1], got {a.final_lr_fraction}")):
         if not ok:
@@ -98,21 +106,29 @@ def load_parameters(actor, params: list[np.ndarray]) -> None:
             m.bias.copy_(torch.from_numpy(b))
 
 
-def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = False) -> APGResult:
-    """Train `cfg` with APG into the new run folder `run_dir` (module doc)."""
+def make_rollout(cfg: TrainConfig) -> PolicyRollout:
+    """The differentiable rollout an APG or SHAC run of `cfg` trains on (its kernels not yet loaded)."""
+    a = cfg.apg
+    return PolicyRollout(dataclasses.replace(cfg.env, task=TaskParams()),
+                         RolloutConfig(num_envs=cfg.env.num_envs, horizon=a.horizon,
+                                       edge_softness_px=a.edge_softness_px, crash_weight=a.crash_weight,
+                                       depth_pull=a.depth_pull, height_pull=a.height_pull, center_pull=a.center_pull),
+                         tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=a.window_graph,
+                         exploration_std=a.exploration_std)
+
+
+def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = False,
+              rollout: PolicyRollout | None = None) -> APGResult:
+    """Train `cfg` with APG into the new run folder `run_dir` (module doc). `rollout`: one of `make_rollout(cfg)`'s
+    that an earlier run warmed up (its kernels and graphs loaded): this run starts it afresh at `cfg.seed`, as a
+    new one's warm-up would leave it, and spends no warm-up window."""
     apg_supported(cfg)
     run_dir = pathlib.Path(run_dir)
     if (run_dir / "config.json").exists():
         raise RunError(f"{run_dir} already holds a run; choose another --run-dir")
-    env_cfg = dataclasses.replace(cfg.env, task=TaskParams())
     curriculum = cfg.curriculum if cfg.apg.curriculum else None
-    rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=cfg.env.num_envs, horizon=cfg.apg.horizon,
-                                                   edge_softness_px=cfg.apg.edge_softness_px,
-                                                   crash_weight=cfg.apg.crash_weight, depth_pull=cfg.apg.depth_pull,
-                                                   height_pull=cfg.apg.height_pull,
-                                                   center_pull=cfg.apg.center_pull),
-                            tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=cfg.apg.window_graph,
-                            exploration_std=cfg.apg.exploration_std)
+    warm = rollout is not None
+    rollout = rollout if warm else make_rollout(cfg)
     actor = initial_actor(cfg)
     params = [torch.from_numpy(p).requires_grad_(True) for p in actor_parameters(actor)]
     optimizer = torch.optim.Adam(params, lr=cfg.apg.learning_rate)
@@ -129,8 +145,11 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     discount = a.gamma ** a.horizon
     if curriculum is not None:  # the first episodes are drawn on the curriculum's easy end
         rollout.set_task(task_params(curriculum, _task_progress(curriculum, 0.0)))
-    warm_s = rollout.warm_up(cfg.seed)  # (the kernels compiled and loaded outside the clock; ends in start(seed))
-    if not quiet:
+    if warm:
+        rollout.restart(cfg.seed)
+    else:
+        warm_s = rollout.warm_up(cfg.seed)  # (the kernels compiled and loaded outside the clock; ends in start(seed))
+    if not quiet and not warm:
         print(f"[newton-servo] {cfg.algorithm}: kernels compiled and loaded, one window run, in {warm_s:.1f} s "
               "(not counted in the training time)", flush=True)
     total, history, t0 = cfg.total_iterations, [], time.time()

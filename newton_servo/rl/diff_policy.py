@@ -105,11 +105,16 @@ class PolicyRollout(DiffRollout):
             tape.backward(loss=self.loss)
             tape.zero()
             self.advance()
+        self.restart(seed)
+        wp.synchronize_device(self.env_cfg.device)
+        return time.perf_counter() - t0
+
+    def restart(self, seed: int) -> None:
+        """`start(seed)` with the actor's gradients cleared: a warmed-up rollout as `warm_up(seed)` leaves it, so a
+        run after another on the same rollout goes as it would on a fresh one (tested)."""
         self.start(seed)
         for a in self.mlp.parameter_arrays():
             a.grad.zero_()
-        wp.synchronize_device(self.env_cfg.device)
-        return time.perf_counter() - t0
 
     def record(self, horizon: int | None = None):
         """The window on a tape (`DiffRollout.record`); with `window_graph`, from the second full window on, the

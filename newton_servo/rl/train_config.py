@@ -144,6 +144,19 @@ class APGConfig:
     """Train at most this long [s] (0: train the budget's iterations): the run stops after the window past which
     another at that window's pace would cross it; the warm-up window that compiles the kernels comes before the
     clock starts."""
+    attempts_time_s: float = 0.0
+    """With > 0: attempts of `time_limit_s` each, from fresh initial policies (seeds `seed`, `seed` + ATTEMPT_STRIDE,
+    ...), each attempt's policy scored on `validation_episodes` rasterised hard-static episodes of their own episode
+    set (`newton_servo.evaluation.apg_attempts`), until one meets `validation_success` and `validation_survival` or
+    another would end past this many seconds of the run [s]; the run's policy is the first that met them, else the
+    best validated. 0: one attempt, no validation."""
+    validation_episodes: int = 400
+    """`attempts_time_s`: rasterised episodes that score an attempt (their env-steps count in the run's)."""
+    validation_success: float = 0.45
+    """`attempts_time_s`: the validation success an attempt must reach to end the run (the paper's level is 0.38;
+    the margin is for the validation's sampling error)."""
+    validation_survival: float = 0.98
+    """`attempts_time_s`: the validation survival an attempt must reach to end the run (the level: 0.97)."""
     output_gain: float = 0.01
     """The actor's last layer starts at rsl-rl's initial weights times this (actions near 0: about hover)."""
     edge_softness_px: float = 2.0
