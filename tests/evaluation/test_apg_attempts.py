@@ -26,7 +26,7 @@ def test_a_run_on_a_warmed_up_rollout_goes_as_a_fresh_one(tmp_path):
     """`train_apg(rollout=...)` after another run on the same rollout: the same windows' returns and the same
     policy, bit for bit, as a fresh run of that seed (the kernels and graphs were loaded by the first)."""
     cfg = apply_overrides(TrainConfig(), {"algorithm": "apg", "env.num_envs": 4, "apg.horizon": 4, "iterations": 4,
-                                          "env.sim.episode_length_s": 0.4})
+                                          "env.sim.episode_length_s": 0.2})
     fresh = train_apg(apply_overrides(cfg, {"seed": 3}), tmp_path / "fresh", quiet=True)
     rollout = make_rollout(cfg)
     rollout.warm_up(0)
