@@ -35,6 +35,9 @@ from newton_servo.rl.selection import BEST, window_score
 from newton_servo.rl.train_config import TrainConfig, recorded_config
 from newton_servo.runio import RunError, atomic_torch_save, atomic_write_json, git_revision, write_curves
 
+SELECTION_KEYS = ("window_return", "alive_return")
+"""The columns of an APG run's history that `policy_selection = 'best'` may score (`apg.selection_key`)."""
+
 
 @dataclasses.dataclass
 class APGResult:
@@ -63,6 +66,8 @@ def apg_supported(cfg: TrainConfig) -> None:
                         (a.height_pull >= 0.0, f"apg.height_pull must be >= 0, got {a.height_pull}"),
                         (a.center_pull >= 0.0, f"apg.center_pull must be >= 0, got {a.center_pull}"),
                         (a.exploration_std >= 0.0, f"apg.exploration_std must be >= 0, got {a.exploration_std}"),
+                        (a.selection_key in SELECTION_KEYS,
+                         f"apg.selection_key must be one of {', '.join(SELECTION_KEYS)}, got {a.selection_key!r}"),
                         (a.attempts_time_s >= 0.0, f"apg.attempts_time_s must be >= 0, got {a.attempts_time_s}"),
                         (a.attempts_time_s == 0.0 or a.time_limit_s > 0.0,
                          "apg.attempts_time_s needs apg.time_limit_s > 0 (each attempt's own limit)"),
@@ -155,7 +160,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
     total, history, t0 = cfg.total_iterations, [], time.time()
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")
-    best = BestWindows(cfg.selection_window, curriculum is not None) if cfg.policy_selection == "best" else None
+    best = BestWindows(cfg.selection_window, curriculum is not None, a.selection_key) \
+        if cfg.policy_selection == "best" else None
     p_task = _task_progress(curriculum, 0.0)
     for it in range(1, total + 1):
         t_start = time.time()
@@ -170,6 +176,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         tape.backward(loss=rollout.loss, grads=seeds or None)
         grads = rollout.parameter_grads()
         window_return = rollout.terms.numpy().sum(axis=1)
+        alive_return = _alive_return(rollout)
         tape.zero()
         if critic is not None and a.critic_lambda >= 0.0:
             obs, height, targets = _step_targets(critic, rollout, a.gamma, a.critic_lambda)
@@ -204,7 +211,8 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         history.append({"iteration": it, "wall_s": round(wall, 3), "env_steps": it * cfg.steps_per_iteration,
                         "progress": window_progress,
                         "collect_s": t_forward - t_start, "learn_s": time.time() - t_forward,
-                        "window_return": float(window_return.mean()), "grad_norm": grad_norm,
+                        "window_return": float(window_return.mean()), "alive_return": alive_return,
+                        "grad_norm": grad_norm,
                         "grad_finite": int(finite), "episodes_done": int(done.sum()), "critic_loss": critic_loss,
                         "episode_return": float(np.mean(episode_returns[-100:])) if episode_returns else float("nan")})
         if not quiet and (it % print_every == 0 or it == 1):
@@ -233,19 +241,28 @@ class BestWindows:
     `window` iterations (the differentiable model's own measure; no evaluation episode is spent), saved as
     `model_best.pt` whenever the score beats the best so far, as PPO's `BestPolicy` does with its episode reward."""
 
-    def __init__(self, window: int, curriculum: bool = False):
-        """`curriculum`: score only windows on its hard end (progress 1), as PPO's selection does."""
+    def __init__(self, window: int, curriculum: bool = False, key: str = "window_return"):
+        """`curriculum`: score only windows on its hard end (progress 1), as PPO's selection does; `key`: the
+        history's column scored (`SELECTION_KEYS`)."""
         self.window, self.score, self.iteration, self.params = int(window), -np.inf, 0, None
-        self.curriculum = bool(curriculum)
+        self.curriculum, self.key = bool(curriculum), key
 
     def offer(self, history: list[dict], average, actor, meta: dict, run_dir: pathlib.Path, it: int) -> None:
-        score = window_score(history, self.window, "window_return", curriculum=self.curriculum)
+        score = window_score(history, self.window, self.key, curriculum=self.curriculum)
         if score is None or score <= self.score:
             return
         self.score, self.iteration, self.params = score, it, [m.numpy().copy() for m in average]
         load_parameters(actor, self.params)
-        selection = {"iteration": it, "score": score, "window": self.window, "key": "window_return"}
+        selection = {"iteration": it, "score": score, "window": self.window, "key": self.key}
         _save(actor, dict(meta, selection=selection), run_dir, it, path=run_dir / BEST)
+
+
+def _alive_return(rollout: PolicyRollout) -> float:
+    """The window's mean over environments of the reward up to each one's crash: sum_t r_t * alive_(t+1) (one host
+    read; the per-step arrays are summed on the device)."""
+    rewards = torch.stack([_view(r) for r in rollout.rewards])
+    alive = torch.stack([_view(x) for x in rollout.alive[1:]])
+    return float((rewards * alive).sum(dim=0).mean())
 
 
 def _out_of_time(limit_s: float, wall_s: float, window_s: float) -> bool:

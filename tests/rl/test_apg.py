@@ -124,19 +124,22 @@ def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, lam, tmp_pat
         assert all(np.isfinite(h["critic_loss"]) for h in result.history)
 
 
-def test_best_selection_keeps_the_policy_of_the_best_windows(tmp_path):
+@pytest.mark.parametrize("key", ["window_return", "alive_return"])
+def test_best_selection_keeps_the_policy_of_the_best_windows(key, tmp_path):
     """`policy_selection = 'best'`: `model_best.pt` holds the averaged policy of the iteration whose mean window return
-    over the selection window was the run's highest; it is the run's policy, and policy.pt exports it."""
+    (or return up to each crash, `apg.selection_key`) over the selection window was the run's highest; it is the run's
+    policy, and policy.pt exports it."""
     from newton_servo.rl.selection import run_policy
 
     cfg = apply_overrides(TrainConfig(), {"algorithm": "shac", "env.num_envs": 8, "apg.horizon": 8, "iterations": 6,
                                           "save_interval": 1, "apg.critic_warmup": 1, "policy_selection": "best",
-                                          "selection_window": 2, "apg.learning_rate": 0.05})
+                                          "selection_window": 2, "apg.learning_rate": 0.05, "apg.selection_key": key})
     result = train_apg(cfg, tmp_path / "run", quiet=True)
     run = tmp_path / "run"
     assert run_policy(run) == run / "model_best.pt"
     chosen = PolicyAgent(run / "model_best.pt", "cpu").meta["selection"]
-    w = [h["window_return"] for h in result.history]
+    assert chosen["key"] == key
+    w = [h[key] for h in result.history]
     scores = {it: (w[it - 2] + w[it - 1]) / 2 for it in range(2, 7)}
     assert chosen["iteration"] == max(scores, key=scores.get)
     assert chosen["score"] == pytest.approx(max(scores.values()))
@@ -244,6 +247,31 @@ def test_a_diverged_drone_leaves_the_policy_gradient_finite():
     assert not terms[0].any() and np.allclose(terms[1:], clean_terms[1:])
     assert any(np.abs(g).max() > 0 for g in poisoned)
     assert not all(np.allclose(a, b) for a, b in zip(clean, poisoned, strict=True))  # env 0's share is gone
+
+
+def test_the_alive_return_stops_at_each_crash():
+    """`alive_return` (`apg.selection_key`): each environment's reward up to the step it crashed, as the environment
+    would pay it; a drone sent down fast crashes inside the window and loses the rest of it, the others keep their
+    whole window's reward (its terms' sum), which counts the fallen drone's steps after its crash too."""
+    from newton_servo.rl.apg import _alive_return
+
+    rollout = PolicyRollout(EnvConfig(num_envs=4), RolloutConfig(num_envs=4, horizon=16), (64, 64), "elu")
+    rollout.set_parameters(actor_parameters(initial_actor(TrainConfig())))
+    rollout.start(0)
+    qd = rollout.states[0].body_qd.numpy()
+    qd[rollout.servo.drone_body, 2] = -8.0  # environment 0's drone falls at 8 m/s
+    rollout.states[0].body_qd.assign(qd)
+    rollout.record()
+    rewards = np.stack([r.numpy() for r in rollout.rewards])
+    alive = np.stack([a.numpy() for a in rollout.alive[1:]])
+    crash = int(np.argmin(alive[:, 0]))
+    assert alive[crash, 0] == 0.0 and 0 < crash < 15 and alive[:, 1:].all()
+    expected = [rewards[:crash, 0].sum()] + [rewards[:, e].sum() for e in range(1, 4)]
+    assert _alive_return(rollout) == pytest.approx(np.mean(expected), rel=1e-5)
+    window = rollout.terms.numpy().sum(axis=1)
+    np.testing.assert_allclose(window[1:], expected[1:], rtol=1e-5)
+    assert window[0] == pytest.approx(rewards[:, 0].sum(), rel=1e-5)  # the window's own return goes on counting
+    assert abs(window[0] - expected[0]) > 1e-2  # the fallen drone's steps after its crash
 
 
 def test_the_critic_is_not_poisoned_by_a_diverged_return():
