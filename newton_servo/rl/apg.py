@@ -176,7 +176,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         tape.backward(loss=rollout.loss, grads=seeds or None)
         grads = rollout.parameter_grads()
         window_return = rollout.terms.numpy().sum(axis=1)
-        alive_return = _alive_return(rollout)
+        alive_return = _alive_return(rollout) if a.selection_key == "alive_return" else float("nan")
         tape.zero()
         if critic is not None and a.critic_lambda >= 0.0:
             obs, height, targets = _step_targets(critic, rollout, a.gamma, a.critic_lambda)

@@ -160,7 +160,7 @@ class APGConfig:
     selection_key: str = "window_return"
     """What `policy_selection = 'best'` scores windows by (`newton_servo.rl.apg.SELECTION_KEYS`): 'window_return',
     each environment's reward over the window; or 'alive_return', its reward up to the step it crashed, as the
-    environment, which ends a crashed episode, would have paid it."""
+    environment, which ends a crashed episode, would have paid it (computed, and in the curves, only then)."""
     output_gain: float = 0.01
     """The actor's last layer starts at rsl-rl's initial weights times this (actions near 0: about hover)."""
     edge_softness_px: float = 2.0
