@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-import shutil
 import time
 
 from newton_servo.config import TaskParams, replace, to_dict
@@ -32,7 +31,7 @@ from newton_servo.evaluation.protocol import EvalConfig, evaluate_agent
 from newton_servo.rl.apg import apg_supported, make_rollout, train_apg
 from newton_servo.rl.selection import BEST, run_policy
 from newton_servo.rl.train_config import TrainConfig, recorded_config
-from newton_servo.runio import RunError, atomic_write_json, git_revision
+from newton_servo.runio import RunError, atomic_write_bytes, atomic_write_json, git_revision
 from newton_servo.sim.env import ServoEnv
 
 ATTEMPT_STRIDE = 1_000_003
@@ -50,10 +49,16 @@ class AttemptsResult:
     chosen: int
     train_wall_s: float
     """From the clock's start (after the setup) to the last attempt's validation."""
-    env_steps: int
-    """The attempts' training env-steps."""
-    validation_env_steps: int
     setup_s: float
+
+    @property
+    def env_steps(self) -> int:
+        """The attempts' training env-steps."""
+        return sum(x["env_steps"] for x in self.attempts)
+
+    @property
+    def validation_env_steps(self) -> int:
+        return sum(x["validation"]["env_steps"] for x in self.attempts)
 
 
 def train_apg_attempts(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = False) -> AttemptsResult:
@@ -101,8 +106,7 @@ def train_apg_attempts(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: 
             break
     wall = time.perf_counter() - t0
     adopt(run_dir / "attempts" / f"a{chosen}", run_dir)
-    return AttemptsResult(run_dir, attempts, chosen, wall, sum(x["env_steps"] for x in attempts),
-                          sum(x["validation"]["env_steps"] for x in attempts), setup_s)
+    return AttemptsResult(run_dir, attempts, chosen, wall, setup_s)
 
 
 def validate(checkpoint: pathlib.Path, env: ServoEnv, cfg: TrainConfig, eval_cfg: EvalConfig) -> dict:
@@ -125,10 +129,8 @@ def choose(attempts: list[dict]) -> int:
 
 def adopt(attempt_dir: pathlib.Path, run_dir: pathlib.Path) -> None:
     """The chosen attempt's policy as the run's own: its `run_policy` checkpoint as `model_best.pt`, its exports and
-    curves (each copied to a temporary name, then renamed: a crash leaves no half-written file)."""
+    curves (each written atomically: a crash leaves no half-written file)."""
     sources = {BEST: run_policy(attempt_dir), "policy.onnx": attempt_dir / "policy.onnx",
                "policy.pt": attempt_dir / "policy.pt", "curves.csv": attempt_dir / "curves.csv"}
     for name, source in sources.items():
-        tmp = run_dir / f".{name}.tmp"
-        shutil.copy2(source, tmp)
-        tmp.replace(run_dir / name)
+        atomic_write_bytes(run_dir / name, source.read_bytes())

@@ -154,9 +154,9 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         rollout.restart(cfg.seed)
     else:
         warm_s = rollout.warm_up(cfg.seed)  # (the kernels compiled and loaded outside the clock; ends in start(seed))
-    if not quiet and not warm:
-        print(f"[newton-servo] {cfg.algorithm}: kernels compiled and loaded, one window run, in {warm_s:.1f} s "
-              "(not counted in the training time)", flush=True)
+        if not quiet:
+            print(f"[newton-servo] {cfg.algorithm}: kernels compiled and loaded, one window run, in {warm_s:.1f} s "
+                  "(not counted in the training time)", flush=True)
     total, history, t0 = cfg.total_iterations, [], time.time()
     episode_returns, running = [], np.zeros(n)
     it, critic_loss = 0, float("nan")
