@@ -38,6 +38,11 @@ def main(argv: list[str]) -> int:
                    help="--train: a training row per torch thread count (default: torch's own)")
     p.add_argument("--rollout-graph", action="store_true",
                    help="--train on CUDA: a second row per count with the rollout replayed as one CUDA graph")
+    p.add_argument("--fused-losses", choices=["on", "off", "both"], default="off",
+                   help="--train: the update's losses in Warp kernels (ppo.fused_losses), torch's (off), or a row of "
+                        "each, alternated (both)")
+    p.add_argument("--repeats", type=positive_int, default=1,
+                   help="--train: the training rows this many times over, alternated (A B A B)")
     p.add_argument("--profile-update", action="store_true",
                    help="--train: also print torch.profiler's table of one PPO update at the first count")
     p.add_argument("--sb3", action="store_true",
@@ -107,7 +112,8 @@ def _train(args, device: str, machine: str) -> int:
     print(f"[newton-servo] training iterations on {device}: {machine}", flush=True)
     rows = run_train_bench(device, counts=args.counts, iterations=args.iterations, min_s=args.seconds,
                            progress=lambda s: print(s, flush=True), rollout_graph=args.rollout_graph,
-                           threads=args.threads, cpu_graphs=args.cpu_graphs)
+                           threads=args.threads, cpu_graphs=args.cpu_graphs, repeats=args.repeats,
+                           fused={"on": (True,), "off": (False,), "both": (False, True)}[args.fused_losses])
     if args.json:
         atomic_write_json(args.json, {"machine": machine, "device": device, "python": platform.python_version(),
                                       "rows": rows})
@@ -115,7 +121,8 @@ def _train(args, device: str, machine: str) -> int:
     if args.profile_update:
         from newton_servo.tools.train_bench import profile_update  # noqa: PLC0415
 
-        print(f"\nmachine: {machine}\n" + profile_update(device, rows[0]["num_envs"]))
+        print(f"\nmachine: {machine}\n" + profile_update(device, rows[0]["num_envs"],
+                                                        fused=args.fused_losses == "on"))
     return 0
 
 

@@ -37,9 +37,12 @@ from functools import partial
 from itertools import chain
 
 import torch
+import warp as wp
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from torch import nn
+
+from newton_servo.rl.ppo_fused import FusedLosses, fused_losses_supported
 
 
 def gathered_once(storage: RolloutStorage, num_mini_batches: int,
@@ -56,8 +59,8 @@ class GraphedPPO(PPO):
     """PPO whose update is one CUDA graph on a single GPU; rsl-rl's PPO everywhere else, or on a CPU with
     `compile_update` the same update body as the graph's, its mini-batch losses compiled by `torch.compile`."""
 
-    def __init__(self, *args, graph_update: bool = True, compile_update: bool = False, optimizer: str = "adam",
-                 **kwargs):
+    def __init__(self, *args, graph_update: bool = True, compile_update: bool = False, fused_losses: bool = False,
+                 optimizer: str = "adam", **kwargs):
         super().__init__(*args, optimizer=optimizer, **kwargs)
         cuda = str(self.device).startswith("cuda")
         self.graph_update = bool(graph_update) and self.graph_supported(optimizer) and cuda
@@ -68,12 +71,20 @@ class GraphedPPO(PPO):
             raise ValueError("ppo.compile_update covers the MLP actor and critic with Adam and nothing else "
                              "(no recurrent models, RND, symmetry, mixed precision or torchrun)")
         self.compile_update = bool(compile_update)
+        if fused_losses and (compile_update or not self.graph_supported(optimizer) or not fused_losses_supported(self)):
+            raise ValueError("ppo.fused_losses covers the MLP actor (rsl-rl's state-independent Gaussian) and critic "
+                             "with Adam and nothing else (no compile_update, recurrent models, RND, symmetry, mixed "
+                             "precision or torchrun)")
+        self.fused_losses = bool(fused_losses)
+        self._fused: FusedLosses | None = None
         self._graph: torch.cuda.CUDAGraph | None = None
         self._warmed_up = False
         self._lr = torch.tensor(float(self.learning_rate), dtype=torch.float32, device=self.device)
         self._entropy_coef: torch.Tensor | None = None
         """The entropy bonus's weight as a device tensor once `set_entropy_coef` changes it (an annealed bonus: the
-        captured update reads it); None: the constant `entropy_coef`, as rsl-rl's update."""
+        captured update reads it), or from the start with `fused_losses`; None: the constant `entropy_coef`."""
+        if self.fused_losses:
+            self._entropy_coef = torch.tensor(float(self.entropy_coef), dtype=torch.float32, device=self.device)
         if self.graph_update:
             self.optimizer = torch.optim.Adam(chain(self.actor.parameters(), self.critic.parameters()), lr=self._lr,
                                               capturable=True, fused=True)
@@ -91,6 +102,10 @@ class GraphedPPO(PPO):
     # -- the update -----------------------------------------------------------------------------------
 
     def update(self) -> dict[str, float]:
+        if self.fused_losses and not self.graph_update:  # the graph's body, eagerly, with the fused losses
+            self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))  # rsl-rl's one draw
+            self.update_body()
+            return self.finish_update()
         if self.compile_update:  # on a CPU: the graph's body, eagerly, with the compiled losses
             self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))  # rsl-rl's one draw
             try:
@@ -118,7 +133,16 @@ class GraphedPPO(PPO):
             graph = torch.cuda.CUDAGraph()
             try:
                 with torch.cuda.graph(graph):
-                    self.update_body()
+                    if self.fused_losses:  # Warp told of the capture its kernels join
+                        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
+                        with wp.ScopedStream(stream, sync_enter=False):
+                            wp.capture_begin(stream=stream, external=True)
+                            try:
+                                self.update_body()
+                            finally:
+                                wp.capture_end(stream=stream)
+                    else:
+                        self.update_body()
             except RuntimeError as exc:
                 raise RuntimeError(f"capturing the PPO update as a CUDA graph failed ({exc}); train without it: "
                                    "--set ppo.cuda_graph_update=false") from exc
@@ -168,6 +192,17 @@ class GraphedPPO(PPO):
         old_params = tuple(p.flatten(0, 1)[perm] for p in st.distribution_params)
         self._sums.zero_()
         mb = self._mb
+        if self.fused_losses:
+            if self._fused is None:
+                self._fused = FusedLosses(self, mb, actions.shape[1])
+            actor_latent, critic_latent = self._fused.latents(observations)
+            for _ in range(self.num_learning_epochs):
+                for i in range(self.num_mini_batches):
+                    idx = slice(i * mb, (i + 1) * mb)
+                    self._fused.step(actor_latent[idx], critic_latent[idx], actions[idx], values_old[idx],
+                                     returns[idx], old_log_prob[idx], advantages[idx],
+                                     tuple(p[idx] for p in old_params), self._entropy_coef, self._lr, self._sums)
+            return
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"
         ent = self.entropy_coef if self._entropy_coef is None else self._entropy_coef
         for _ in range(self.num_learning_epochs):
@@ -229,7 +264,7 @@ class GraphedPPO(PPO):
         update reads (the graph is rebuilt once, when the tensor first replaces the constant), and a tensor for the
         compiled losses (a changing constant would recompile them)."""
         self.entropy_coef = float(value)
-        if self.graph_update or self.compile_update:
+        if self.graph_update or self.compile_update or self.fused_losses:
             if self._entropy_coef is None:
                 self._entropy_coef = torch.tensor(float(value), dtype=torch.float32, device=self.device)
                 self._graph, self._warmed_up = None, self._warmed_up and self.compile_update

@@ -53,6 +53,10 @@ class PPOConfig:
     trained in 160.5 s against 192.4 s eagerly with TorchInductor's cache of an earlier run, but in 223.1 s when it
     compiled cold (README, 'Training in seconds'). Refused on CUDA, where the compiled losses' graph replay did not
     match the eager update."""
+    fused_losses: bool = False
+    """The update's mini-batch losses and their gradients (the log probability, ratio, clipped surrogate and value
+    loss, entropy, KL and the adaptive learning rate) in two Warp kernels instead of torch's element-wise chains
+    (`newton_servo.rl.ppo_fused`; MLP models; equal to rsl-rl's update to float32 rounding)."""
     cuda_graph_rollout: bool = True
     """On one GPU, replay each iteration's collection as one CUDA graph (`newton_servo.rl.rollout`; the same body as
     the eager rollout, the actor sampling as mean + std x N(0, 1)). Measured on one H100 (2026-12-22): the main job
@@ -111,7 +115,7 @@ class PPOConfig:
             "critic": model(self.critic_hidden_dims),
             "algorithm": {
                 "class_name": "newton_servo.rl.ppo_graph:GraphedPPO", "graph_update": self.cuda_graph_update,
-                "compile_update": self.compile_update,
+                "compile_update": self.compile_update, "fused_losses": self.fused_losses,
                 "learning_rate": self.learning_rate, "schedule": self.schedule,
                 "desired_kl": self.desired_kl, "num_learning_epochs": self.num_learning_epochs,
                 "num_mini_batches": self.num_mini_batches, "gamma": self.gamma, "lam": self.lam,
@@ -253,6 +257,9 @@ class TrainConfig:
                               "eager update); train without it on a GPU")
         if self.ppo.compile_update and self.ppo.rnn_type:
             raise ConfigError(f"ppo.compile_update covers MLP models, not ppo.rnn_type={self.ppo.rnn_type!r}")
+        if self.ppo.fused_losses and (self.ppo.rnn_type or self.ppo.compile_update):
+            raise ConfigError("ppo.fused_losses covers MLP models with their eager or graphed update, not "
+                              f"ppo.rnn_type={self.ppo.rnn_type!r} or ppo.compile_update")
 
     @property
     def steps_per_iteration(self) -> int:

@@ -46,11 +46,13 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
 
 
 def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print,
-                    rollout_graph: bool = False, threads=None, cpu_graphs=(True,)) -> list[dict]:
+                    rollout_graph: bool = False, threads=None, cpu_graphs=(True,), fused=(False,),
+                    repeats: int = 1) -> list[dict]:
     """For each count: the environment alone, the environment with the actor, and whole training iterations (with
     `rollout_graph` on CUDA, a second training row with the rollout replayed as one CUDA graph; with `threads`, one
     training row per torch thread count, `torch.set_num_threads`; on a CPU, rows with and without the step graph as
-    `cpu_graphs` says)."""
+    `cpu_graphs` says; a row per `ppo.fused_losses` setting in `fused`); the training rows `repeats` times over,
+    alternated (A B A B)."""
     cuda = device.startswith("cuda")
     counts = counts or (CUDA_TRAIN_COUNTS if cuda else CPU_TRAIN_COUNTS)
     default_threads = torch.get_num_threads()
@@ -59,16 +61,18 @@ def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float 
         for step_graph in cpu_graphs if not cuda else (True,):
             env_only = bench_one("rasterised", n, device, min_s=min_s, cpu_graph=step_graph)
             with_policy = bench_one("rasterised+policy", n, device, min_s=min_s, cpu_graph=step_graph)
-            settings = [(g, k) for g in ((False, True) if rollout_graph else (False,)) for k in (threads or (None,))]
-            for graph, k in settings:
+            settings = [(g, k, f) for _ in range(repeats) for g in ((False, True) if rollout_graph else (False,))
+                        for k in (threads or (None,)) for f in fused]
+            for graph, k, f in settings:
                 torch.set_num_threads(k or default_threads)
                 try:
                     row = measure_training(device, n, iterations=iterations, overrides={
-                        "ppo.cuda_graph_rollout": graph, "env.sim.cpu_graph": step_graph})
+                        "ppo.cuda_graph_rollout": graph, "env.sim.cpu_graph": step_graph, "ppo.fused_losses": f})
                 finally:
                     torch.set_num_threads(default_threads)
                 row.update(env_env_steps_per_s=env_only["env_steps_per_s"], graph=env_only["graph"],
-                           policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph)
+                           policy_env_steps_per_s=with_policy["env_steps_per_s"], rollout_graph=graph,
+                           fused_losses=f)
                 rows.append(row)
                 _progress(progress, n, row)
     return rows
@@ -77,22 +81,24 @@ def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float 
 def _progress(progress, n: int, row: dict) -> None:
     if progress:
         progress(f"  {n:>8} envs{' (rollout graph)' if row['rollout_graph'] else ''}"
+                 f"{' (fused losses)' if row.get('fused_losses') else ''}"
                  f"{'' if row['graph'] else ' (no step graph)'}: environment "
                  f"{row['env_env_steps_per_s']:,.0f}, with the actor {row['policy_env_steps_per_s']:,.0f}, "
                  f"training {row['train_env_steps_per_s']:,.0f} env-steps/s (iteration {row['iteration_ms']:.1f} ms: "
                  f"collection {row['collect_ms']:.1f}, update {row['update_ms']:.1f})")
 
 
-def profile_update(device: str, num_envs: int, rows: int = 25) -> str:
-    """torch.profiler's table (by self CPU time) of one PPO update of the main job's recipe, after a few iterations
-    and a fresh rollout, with the update's wall-clock above it."""
+def profile_update(device: str, num_envs: int, rows: int = 25, fused: bool = False) -> str:
+    """torch.profiler's table (by self CPU time) of one PPO update of the main job's recipe (`fused`: with
+    `ppo.fused_losses`), after a few iterations and a fresh rollout, with the update's wall-clock above it."""
     from torch.profiler import ProfilerActivity, profile  # noqa: PLC0415
 
     from newton_servo.rl.rollout import Rollout  # noqa: PLC0415
     from newton_servo.rl.train import train  # noqa: PLC0415
     from newton_servo.rl.train_config import make_train_config  # noqa: PLC0415
 
-    cfg = make_train_config(device, num_envs, 0, iterations=4, save_interval=10**6)
+    cfg = make_train_config(device, num_envs, 0, iterations=4, save_interval=10**6,
+                            overrides={"ppo.fused_losses": fused})
     with tempfile.TemporaryDirectory() as d:
         runner = train(cfg, f"{d}/run", quiet=True)
     alg, steps = runner.alg, cfg.ppo.num_steps_per_env
@@ -105,7 +111,8 @@ def profile_update(device: str, num_envs: int, rows: int = 25) -> str:
         wall = time.perf_counter() - t0
     head = (f"one PPO update at {num_envs:,} environments on {device} ({steps} steps, {cfg.ppo.num_learning_epochs} "
             f"epochs x {cfg.ppo.num_mini_batches} mini-batches of {steps * num_envs // cfg.ppo.num_mini_batches:,}), "
-            f"torch {torch.__version__}, {torch.get_num_threads()} threads: {wall * 1e3:.1f} ms")
+            f"{', fused losses' if fused else ''}, torch {torch.__version__}, {torch.get_num_threads()} threads: "
+            f"{wall * 1e3:.1f} ms")
     return head + "\n" + prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
@@ -118,12 +125,13 @@ class _NoLog:
 
 def format_train_rows(rows: list[dict], machine: str) -> str:
     lines = [f"machine: {machine}", "",
-             "| envs | step | rollout | environment env-steps/s | with the actor | training env-steps/s | "
+             "| envs | step | rollout | losses | environment env-steps/s | with the actor | training env-steps/s | "
              "of the environment's | iteration ms | collection ms | update ms | torch threads |",
-             "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['num_envs']:,} | {'graph' if r['graph'] else 'kernels'} | "
                      f"{'graph' if r.get('rollout_graph') else 'eager'} | "
+                     f"{'fused' if r.get('fused_losses') else 'torch'} | "
                      f"{r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
                      f"{r['train_env_steps_per_s']:,.0f} | "
                      f"{100 * r['train_env_steps_per_s'] / r['env_env_steps_per_s']:.0f} % | {r['iteration_ms']:.1f} | "

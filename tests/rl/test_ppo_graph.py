@@ -200,3 +200,77 @@ def test_cuda_graph_replays_the_eager_update():
     cpu.load(copy.deepcopy(saved), None, strict=True)
     _fill(cpu, 9)
     cpu.update()
+
+
+@pytest.mark.parametrize("std_type", ["scalar", "log"])
+def test_the_fused_losses_give_rsl_rls_update(std_type):
+    """`fused_losses` (the mini-batch's losses and their gradients in two Warp kernels): three updates, an entropy
+    weight changed before the third, give rsl-rl's losses, learning rate and networks to float32 rounding (the
+    kernels' ties and clipping: tests/kernels/test_ppo_loss.py)."""
+    def build(cls, **kw):
+        torch.manual_seed(0)
+        obs = _obs(NUM_ENVS, "cpu")
+        actor = MLPModel(obs, GROUPS, "actor", ACT, hidden_dims=(32, 32),
+                         distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0,
+                                           "std_type": std_type})
+        critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32))
+        storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACT], "cpu")
+        return cls(actor, critic, storage, device="cpu", **{**ALG, "entropy_coef": 0.005}, **kw)
+
+    ref, ours = build(PPO), build(GraphedPPO, fused_losses=True)
+    assert ours.fused_losses and not ours.graph_update
+    for it in range(3):
+        if it == 2:
+            ref.entropy_coef = 0.01
+            ours.set_entropy_coef(0.01)
+        _fill_alike((ref, ours), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        torch.manual_seed(7 + it)
+        losses = ours.update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
+        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-5, atol=1e-6)
+    assert ref.learning_rate != ALG["learning_rate"]  # the adaptive rule stepped
+    assert not torch.equal(_params(ref), _params(build(PPO)))
+
+
+def test_fused_losses_are_refused_where_they_do_not_cover_the_configuration():
+    with pytest.raises(ValueError, match="fused_losses"):
+        _build(GraphedPPO, "cpu", fused_losses=True, normalize_advantage_per_mini_batch=True)
+    with pytest.raises(ValueError, match="fused_losses"):
+        _build(GraphedPPO, "cpu", fused_losses=True, compile_update=True)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_graph_with_the_fused_losses_replays_rsl_rls_update():
+    """The captured update with `fused_losses` (its Warp kernels inside the torch graph) against rsl-rl's own update on
+    the same card: warm-up, capture and replays, an entropy weight changed before the last."""
+    ref = _build(PPO, "cuda:0")
+    graphed = _build(GraphedPPO, "cuda:0", fused_losses=True)
+    assert graphed.graph_update and graphed.fused_losses
+    for it in range(5):
+        if it == 4:
+            ref.entropy_coef = 0.01
+            graphed.set_entropy_coef(0.01)
+        _fill_alike((ref, graphed), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        torch.manual_seed(7 + it)
+        losses = graphed.update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-3, abs=1e-5), (it, k)
+        assert graphed.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(graphed), _params(ref), rtol=1e-3, atol=1e-5)
+    assert graphed.graph_captured
+
+
+def test_a_training_config_with_fused_losses_and_a_recurrent_model_is_refused_by_name():
+    from newton_servo.config import ConfigError
+    from newton_servo.rl.train_config import PPOConfig, TrainConfig
+
+    with pytest.raises(ConfigError, match="fused_losses"):
+        TrainConfig(ppo=PPOConfig(fused_losses=True, rnn_type="gru"))
+    cfg = TrainConfig(ppo=PPOConfig(fused_losses=True))
+    assert cfg.ppo.to_rsl_rl(10)["algorithm"]["fused_losses"] is True
