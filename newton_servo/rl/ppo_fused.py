@@ -11,6 +11,8 @@ it). Same mathematics as rsl-rl's update, not the same kernels: equal to float32
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import torch
 import warp as wp
 from rsl_rl.modules.distribution import GaussianDistribution
@@ -29,6 +31,15 @@ def _std(dist: GaussianDistribution) -> torch.Tensor:
     if dist.std_type == "scalar":
         return dist.std_param.clamp(dist.std_range[0], dist.std_range[1])
     return torch.exp(dist.log_std_param.clamp(dist.log_std_range[0], dist.log_std_range[1]))
+
+
+def torch_stream_for_warp(device):
+    """A context in which Warp launches on torch's current CUDA stream (the stream of the update, a side stream or a
+    capture); nothing on a CPU. One Warp stream object for the whole context: a second wrapper of the same stream,
+    once collected, unregisters it from Warp and so ends what Warp knows of a capture on it."""
+    if not str(device).startswith("cuda"):
+        return nullcontext()
+    return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(device)), sync_enter=False)
 
 
 def _wp(t: torch.Tensor) -> wp.array:
@@ -50,7 +61,6 @@ class FusedLosses:
         self.d_std = torch.zeros(num_actions, device=dev)
         self.losses = torch.zeros(5, device=dev)
         """The last mini-batch's [loss, value loss, surrogate, entropy, KL]."""
-        self.cuda = str(dev).startswith("cuda")
 
     def latents(self, observations) -> tuple[torch.Tensor, torch.Tensor]:
         """The actor's and the critic's inputs of every gathered sample (once per update)."""
@@ -59,23 +69,23 @@ class FusedLosses:
     def step(self, actor_latent, critic_latent, actions, values_old, returns, old_log_prob, advantages, old_params,
              entropy_coef: torch.Tensor, lr: torch.Tensor, loss_sums: torch.Tensor) -> None:
         """One mini-batch: the losses and gradients, the learning rate's adaptive step (in `lr`), the clipped
-        gradients' Adam step, and (value, surrogate, entropy) added to `loss_sums`."""
+        gradients' Adam step, and (value, surrogate, entropy) added to `loss_sums`. On CUDA inside
+        `torch_stream_for_warp` (the kernels go to Warp's current stream)."""
         alg = self.alg
         mean = alg.actor.mlp(actor_latent)
         std = _std(alg.actor.distribution)
         values = alg.critic.mlp(critic_latent)
-        stream = wp.stream_from_torch(torch.cuda.current_stream(mean.device)) if self.cuda else None
         old_mean, old_std = old_params
         launch_evaluate_ppo_terms(
             _wp(mean), _wp(std), _wp(values), _wp(actions), _wp(old_log_prob), _wp(advantages), _wp(values_old),
             _wp(returns), _wp(old_mean), _wp(old_std), alg.clip_param, alg.use_clipped_value_loss,
-            alg.value_loss_coef, _wp(self.terms), _wp(self.d_mean), _wp(self.d_values), stream=stream)
+            alg.value_loss_coef, _wp(self.terms), _wp(self.d_mean), _wp(self.d_values))
         torch.sum(self.terms, dim=0, out=self.term_sums)
         adaptive = alg.desired_kl is not None and alg.schedule == "adaptive"
         launch_finish_ppo_losses(
             _wp(self.term_sums), _wp(std), _wp(entropy_coef), alg.value_loss_coef, mean.shape[0],
             alg.desired_kl if adaptive else 0.0, adaptive, _wp(lr), _wp(loss_sums), _wp(self.d_std),
-            _wp(self.losses), stream=stream)
+            _wp(self.losses))
         if adaptive:
             alg._set_lr()
         alg.optimizer.zero_grad()

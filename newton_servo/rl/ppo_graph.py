@@ -42,7 +42,7 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from torch import nn
 
-from newton_servo.rl.ppo_fused import FusedLosses, fused_losses_supported
+from newton_servo.rl.ppo_fused import FusedLosses, fused_losses_supported, torch_stream_for_warp
 
 
 def gathered_once(storage: RolloutStorage, num_mini_batches: int,
@@ -104,7 +104,8 @@ class GraphedPPO(PPO):
     def update(self) -> dict[str, float]:
         if self.fused_losses and not self.graph_update:  # the graph's body, eagerly, with the fused losses
             self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))  # rsl-rl's one draw
-            self.update_body()
+            with torch_stream_for_warp(self.device):
+                self.update_body()
             return self.finish_update()
         if self.compile_update:  # on a CPU: the graph's body, eagerly, with the compiled losses
             self.stage_inputs(torch.randperm(self._batch_size(), device=self.device))  # rsl-rl's one draw
@@ -125,7 +126,7 @@ class GraphedPPO(PPO):
         elif not self._warmed_up:  # warm-up: eager, on a side stream, a real update
             side = torch.cuda.Stream(device=self.device)
             side.wait_stream(torch.cuda.current_stream(self.device))
-            with torch.cuda.stream(side):
+            with torch.cuda.stream(side), torch_stream_for_warp(self.device):
                 self.update_body()
             torch.cuda.current_stream(self.device).wait_stream(side)
         else:
