@@ -15,15 +15,18 @@ from contextlib import nullcontext
 
 import torch
 import warp as wp
+from rsl_rl.models import MLPModel
 from rsl_rl.modules.distribution import GaussianDistribution
 
 from newton_servo.kernels.ppo_loss import TERM_COLUMNS, launch_evaluate_ppo_terms, launch_finish_ppo_losses
 
 
 def fused_losses_supported(alg) -> bool:
-    """Whether the fused step covers this PPO's actor: an MLP with rsl-rl's state-independent Gaussian."""
+    """Whether the fused step covers this PPO's models: rsl-rl's `MLPModel` itself for both (not a CNN or recurrent
+    subclass, whose latent changes with the weights: the fused step forms the latents once per update), the actor
+    with rsl-rl's state-independent Gaussian."""
     dist = getattr(alg.actor, "distribution", None)
-    return type(dist) is GaussianDistribution and not alg.actor.is_recurrent and not alg.critic.is_recurrent
+    return type(alg.actor) is MLPModel and type(alg.critic) is MLPModel and type(dist) is GaussianDistribution
 
 
 def _std(dist: GaussianDistribution) -> torch.Tensor:

@@ -71,11 +71,11 @@ class GraphedPPO(PPO):
             raise ValueError("ppo.compile_update covers the MLP actor and critic with Adam and nothing else "
                              "(no recurrent models, RND, symmetry, mixed precision or torchrun)")
         self.compile_update = bool(compile_update)
-        if fused_losses and (compile_update or not self.graph_supported(optimizer) or not fused_losses_supported(self)):
-            raise ValueError("ppo.fused_losses covers the MLP actor (rsl-rl's state-independent Gaussian) and critic "
-                             "with Adam and nothing else (no compile_update, recurrent models, RND, symmetry, mixed "
-                             "precision or torchrun)")
-        self.fused_losses = bool(fused_losses)
+        self.fused_losses = (bool(fused_losses) and not compile_update and self.graph_supported(optimizer)
+                             and fused_losses_supported(self))
+        """`fused_losses` where the fused step covers the configuration (MLP models with rsl-rl's state-independent
+        Gaussian, Adam, one process, none of RND, symmetry, mixed precision, per-mini-batch advantage normalisation or
+        `compile_update`); elsewhere rsl-rl's update."""
         self._fused: FusedLosses | None = None
         self._graph: torch.cuda.CUDAGraph | None = None
         self._warmed_up = False
@@ -308,7 +308,7 @@ class GraphedPPO(PPO):
         """rsl-rl's load; on CUDA the optimiser is made capturable again and the graph is rebuilt on the next
         update (its state tensors are new)."""
         result = super().load(loaded_dict, load_cfg, strict)
-        if self.compile_update:
+        if self.compile_update or (self.fused_losses and not self.graph_update):
             self._lr.fill_(float(self.learning_rate))
             self._set_lr()
         if self.graph_update:

@@ -53,10 +53,14 @@ class PPOConfig:
     trained in 160.5 s against 192.4 s eagerly with TorchInductor's cache of an earlier run, but in 223.1 s when it
     compiled cold (README, 'Training in seconds'). Refused on CUDA, where the compiled losses' graph replay did not
     match the eager update."""
-    fused_losses: bool = False
+    fused_losses: bool = True
     """The update's mini-batch losses and their gradients (the log probability, ratio, clipped surrogate and value
     loss, entropy, KL and the adaptive learning rate) in two Warp kernels instead of torch's element-wise chains
-    (`newton_servo.rl.ppo_fused`; MLP models; equal to rsl-rl's update to float32 rounding)."""
+    (`newton_servo.rl.ppo_fused`; equal to rsl-rl's update to float32 rounding), where they cover the configuration:
+    MLP models, Adam, one process, no `compile_update` (elsewhere rsl-rl's update). Measured on one H200
+    (2026-12-25): the iteration at 4,096 environments 16.8 ms against 21.1 ms, the main job's 407 iterations 7.8-8.1
+    s against 9.8-10.0 s; on the 2-core CPU the update 239-255 ms against 268-277 ms at 1,024 (README, 'Training in
+    seconds'). False: torch's losses, rsl-rl's update as it is."""
     cuda_graph_rollout: bool = True
     """On one GPU, replay each iteration's collection as one CUDA graph (`newton_servo.rl.rollout`; the same body as
     the eager rollout, the actor sampling as mean + std x N(0, 1)). Measured on one H100 (2026-12-22): the main job
@@ -257,9 +261,6 @@ class TrainConfig:
                               "eager update); train without it on a GPU")
         if self.ppo.compile_update and self.ppo.rnn_type:
             raise ConfigError(f"ppo.compile_update covers MLP models, not ppo.rnn_type={self.ppo.rnn_type!r}")
-        if self.ppo.fused_losses and (self.ppo.rnn_type or self.ppo.compile_update):
-            raise ConfigError("ppo.fused_losses covers MLP models with their eager or graphed update, not "
-                              f"ppo.rnn_type={self.ppo.rnn_type!r} or ppo.compile_update")
 
     @property
     def steps_per_iteration(self) -> int:

@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO
-from rsl_rl.models import MLPModel
+from rsl_rl.models import MLPModel, RNNModel
 from rsl_rl.storage import RolloutStorage
 
 from newton_servo.rl.ppo_graph import GraphedPPO, gathered_once
@@ -236,11 +236,34 @@ def test_the_fused_losses_give_rsl_rls_update(std_type):
     assert not torch.equal(_params(ref), _params(build(PPO)))
 
 
-def test_fused_losses_are_refused_where_they_do_not_cover_the_configuration():
-    with pytest.raises(ValueError, match="fused_losses"):
-        _build(GraphedPPO, "cpu", fused_losses=True, normalize_advantage_per_mini_batch=True)
-    with pytest.raises(ValueError, match="fused_losses"):
-        _build(GraphedPPO, "cpu", fused_losses=True, compile_update=True)
+def test_fused_losses_fall_back_to_rsl_rls_update_where_they_do_not_cover_the_configuration():
+    assert _build(GraphedPPO, "cpu", fused_losses=True).fused_losses
+    assert not _build(GraphedPPO, "cpu", fused_losses=True, normalize_advantage_per_mini_batch=True).fused_losses
+    assert not _build(GraphedPPO, "cpu", fused_losses=True, compile_update=True).fused_losses
+    torch.manual_seed(0)
+    obs = _obs(NUM_ENVS, "cpu")
+    rnn = dict(rnn_type="gru", rnn_hidden_dim=8)
+    actor = RNNModel(obs, GROUPS, "actor", ACT, hidden_dims=(16,), **rnn,
+                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0})
+    critic = RNNModel(obs, GROUPS, "critic", 1, hidden_dims=(16,), **rnn)
+    storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACT], "cpu")
+    assert not GraphedPPO(actor, critic, storage, device="cpu", fused_losses=True, **ALG).fused_losses
+
+
+def test_a_resumed_fused_update_starts_from_the_checkpoints_learning_rate():
+    alg = _build(GraphedPPO, "cpu", fused_losses=True)
+    _fill(alg, 0)
+    alg.update()
+    assert alg.learning_rate != ALG["learning_rate"]
+    other = _build(GraphedPPO, "cpu", fused_losses=True)
+    other.load(copy.deepcopy(alg.save()), None, strict=True)
+    assert other.learning_rate == pytest.approx(alg.learning_rate)
+    _fill_alike((alg, other), 1)
+    for a in (alg, other):
+        torch.manual_seed(5)
+        a.update()
+    assert other.learning_rate == pytest.approx(alg.learning_rate)
+    torch.testing.assert_close(_params(other), _params(alg))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
@@ -266,11 +289,8 @@ def test_cuda_graph_with_the_fused_losses_replays_rsl_rls_update():
     assert graphed.graph_captured
 
 
-def test_a_training_config_with_fused_losses_and_a_recurrent_model_is_refused_by_name():
-    from newton_servo.config import ConfigError
-    from newton_servo.rl.train_config import PPOConfig, TrainConfig
+def test_the_training_config_hands_fused_losses_to_the_algorithm():
+    from newton_servo.rl.train_config import PPOConfig
 
-    with pytest.raises(ConfigError, match="fused_losses"):
-        TrainConfig(ppo=PPOConfig(fused_losses=True, rnn_type="gru"))
-    cfg = TrainConfig(ppo=PPOConfig(fused_losses=True))
-    assert cfg.ppo.to_rsl_rl(10)["algorithm"]["fused_losses"] is True
+    assert PPOConfig().to_rsl_rl(10)["algorithm"]["fused_losses"] is True
+    assert PPOConfig(fused_losses=False).to_rsl_rl(10)["algorithm"]["fused_losses"] is False
