@@ -1,6 +1,6 @@
 """rsl-rl's PPO mini-batch loss in two kernels (issue 30): what the update's element-wise chains (the Gaussian's log
 probability, the ratio, the clipped surrogate, the clipped value loss, the entropy, the KL and the adaptive learning
-rate: about a hundred and fifty small launches a mini-batch on a GPU) compute, with their gradients.
+rate: on one H200 about 130 of torch's launches a mini-batch) compute, with their gradients.
 
 `evaluate_ppo_terms` gives each sample's value-loss, surrogate and KL terms and the loss's gradient with respect to the
 action mean, the value and the (state-independent) standard deviation, the mini-batch mean folded in; a sum over the

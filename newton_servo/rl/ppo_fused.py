@@ -1,8 +1,9 @@
 """The PPO mini-batch step with its losses in two Warp kernels (`ppo.fused_losses`, issue 30).
 
 rsl-rl's mini-batch step spends most of its launches on element-wise chains: the Gaussian's log probability, the
-ratio, the clipped surrogate, the clipped value loss, the entropy, the KL and the adaptive learning rate (on an H100
-about 200 kernels a mini-batch in all, `GraphedPPO`'s profile). `FusedLosses` runs the actor's and critic's layers
+ratio, the clipped surrogate, the clipped value loss, the entropy, the KL and the adaptive learning rate. On one
+H200 the fused step launches 81 kernels a mini-batch against 209 (4,174 -> 1,615 an update of the main job's recipe,
+`results/gpu_h200_2026-12-25_fused/`). `FusedLosses` runs the actor's and critic's layers
 as torch does, then `newton_servo.kernels.ppo_loss` for everything between their outputs and the gradients handed to
 autograd (`torch.autograd.backward` from the action mean, the value and the standard deviation), then rsl-rl's
 clipping and Adam step. The observations' latents are formed once per update (their normaliser changes only after
@@ -70,10 +71,10 @@ class FusedLosses:
         return self.alg.actor.get_latent(observations), self.alg.critic.get_latent(observations)
 
     def step(self, actor_latent, critic_latent, actions, values_old, returns, old_log_prob, advantages, old_params,
-             entropy_coef: torch.Tensor, lr: torch.Tensor, loss_sums: torch.Tensor) -> None:
-        """One mini-batch: the losses and gradients, the learning rate's adaptive step (in `lr`), the clipped
-        gradients' Adam step, and (value, surrogate, entropy) added to `loss_sums`. On CUDA inside
-        `torch_stream_for_warp` (the kernels go to Warp's current stream)."""
+             entropy_coef: torch.Tensor, lr: torch.Tensor, loss_sums: torch.Tensor, point_optimizer_at_lr) -> None:
+        """One mini-batch: the losses and gradients, the learning rate's adaptive step (in `lr`; then
+        `point_optimizer_at_lr()`), the clipped gradients' Adam step, and (value, surrogate, entropy) added to
+        `loss_sums`. On CUDA inside `torch_stream_for_warp` (the kernels go to Warp's current stream)."""
         alg = self.alg
         mean = alg.actor.mlp(actor_latent)
         std = _std(alg.actor.distribution)
@@ -90,7 +91,7 @@ class FusedLosses:
             alg.desired_kl if adaptive else 0.0, adaptive, _wp(lr), _wp(loss_sums), _wp(self.d_std),
             _wp(self.losses))
         if adaptive:
-            alg._set_lr()
+            point_optimizer_at_lr()
         alg.optimizer.zero_grad()
         outputs, grads = [mean, values], [self.d_mean, self.d_values]
         if std.requires_grad:  # a learned standard deviation

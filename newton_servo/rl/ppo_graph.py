@@ -20,14 +20,18 @@ rsl-rl's mathematics and its storage, and changes only how the update runs on CU
   the iteration at 4,096 environments 20.4 against 23.3 ms. The mini-batch losses through `torch.compile` ran the
   update in 15.1 ms, but their captured replay did not give the eager update's losses and compiling took ~2 s at
   the first update even from TorchInductor's cache (the main job's 407 updates gained nothing): not used.
+- the losses in two Warp kernels (`fused_losses`, on by default where it covers the configuration, on a CPU too:
+  `newton_servo.rl.ppo_fused`): 1,615 kernels an update against 4,174, the iteration at 4,096 environments 16.8 ms
+  against 21.1 ms on one H200 (2026-12-25).
 
-On a CPU, under torchrun, or with anything the graph does not cover (recurrent models, RND, symmetry,
-mixed precision, per-mini-batch advantage normalisation, an optimiser other than Adam) it is rsl-rl's
-`PPO.update`, with one change that leaves every number as it was: rsl-rl's generator draws one permutation per
-update and gathers each mini-batch from the storage again in every epoch; `gathered_once` gathers the mini-batches in
-the first epoch and hands the same ones to the later epochs (on the 2-core CPU about a tenth to a quarter of the
-update at 1,024 environments). `tests/rl/test_ppo_graph.py` checks that the update body gives rsl-rl's result, and
-that the eager update is rsl-rl's bit for bit.
+On a CPU the update is the graph's body run eagerly with the fused losses. With `fused_losses` off on a CPU, under
+torchrun, or with anything the graph does not cover (recurrent models, RND, symmetry, mixed precision,
+per-mini-batch advantage normalisation, an optimiser other than Adam) it is rsl-rl's `PPO.update`, with one change
+that leaves every number as it was: rsl-rl's generator draws one permutation per update and gathers each mini-batch
+from the storage again in every epoch; `gathered_once` gathers the mini-batches in the first epoch and hands the same
+ones to the later epochs (on the 2-core CPU about a tenth to a quarter of the update at 1,024 environments).
+`tests/rl/test_ppo_graph.py` checks that the update body and the fused losses give rsl-rl's result, and that the
+eager update is rsl-rl's bit for bit.
 """
 
 from __future__ import annotations
@@ -202,7 +206,8 @@ class GraphedPPO(PPO):
                     idx = slice(i * mb, (i + 1) * mb)
                     self._fused.step(actor_latent[idx], critic_latent[idx], actions[idx], values_old[idx],
                                      returns[idx], old_log_prob[idx], advantages[idx],
-                                     tuple(p[idx] for p in old_params), self._entropy_coef, self._lr, self._sums)
+                                     tuple(p[idx] for p in old_params), self._entropy_coef, self._lr, self._sums,
+                                     self._set_lr)
             return
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"
         ent = self.entropy_coef if self._entropy_coef is None else self._entropy_coef
