@@ -25,7 +25,8 @@ CUDA_TRAIN_COUNTS = (4096, 16384)
 def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: int = 2,
                      overrides: dict | None = None) -> dict:
     """Train `warmup + iterations` iterations of `num_envs` environments (in a temporary run folder); the medians of
-    the last `iterations` ones."""
+    the last `iterations` ones, and `outside_ms`: the training loop's time outside every iteration's collection and
+    update (its logging, checkpoints and preamble) per iteration."""
     from newton_servo.rl.train import train  # noqa: PLC0415 (defers newton and rsl-rl)
     from newton_servo.rl.train_config import make_train_config  # noqa: PLC0415
 
@@ -34,6 +35,7 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
     with tempfile.TemporaryDirectory() as d:
         runner = train(cfg, f"{d}/run", quiet=True)
     rows = runner.history[warmup:]
+    inside = sum(r["collect_s"] + r["learn_s"] for r in runner.history)
     collect = statistics.median(r["collect_s"] for r in rows)
     update = statistics.median(r["learn_s"] for r in rows)
     iteration = statistics.median(r["collect_s"] + r["learn_s"] for r in rows)
@@ -42,7 +44,7 @@ def measure_training(device: str, num_envs: int, iterations: int = 6, warmup: in
     return {"num_envs": num_envs, "device": device, "iterations": iterations, "samples_per_iteration": samples,
             "collect_ms": collect * 1e3, "update_ms": update * 1e3, "iteration_ms": iteration * 1e3,
             "train_env_steps_per_s": samples / iteration, "rollout_env_steps_per_s": samples / collect,
-            "torch_threads": threads}
+            "outside_ms": (runner.train_wall_s - inside) / len(runner.history) * 1e3, "torch_threads": threads}
 
 
 def run_train_bench(device: str, counts=None, iterations: int = 6, min_s: float = 2.0, progress=print,
@@ -126,8 +128,8 @@ class _NoLog:
 def format_train_rows(rows: list[dict], machine: str) -> str:
     lines = [f"machine: {machine}", "",
              "| envs | step | rollout | losses | environment env-steps/s | with the actor | training env-steps/s | "
-             "of the environment's | iteration ms | collection ms | update ms | torch threads |",
-             "|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "of the environment's | iteration ms | collection ms | update ms | outside ms | torch threads |",
+             "|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['num_envs']:,} | {'graph' if r['graph'] else 'kernels'} | "
                      f"{'graph' if r.get('rollout_graph') else 'eager'} | "
@@ -135,5 +137,6 @@ def format_train_rows(rows: list[dict], machine: str) -> str:
                      f"{r['env_env_steps_per_s']:,.0f} | {r['policy_env_steps_per_s']:,.0f} | "
                      f"{r['train_env_steps_per_s']:,.0f} | "
                      f"{100 * r['train_env_steps_per_s'] / r['env_env_steps_per_s']:.0f} % | {r['iteration_ms']:.1f} | "
-                     f"{r['collect_ms']:.1f} | {r['update_ms']:.1f} | {r['torch_threads']} |")
+                     f"{r['collect_ms']:.1f} | {r['update_ms']:.1f} | {r.get('outside_ms', float('nan')):.1f} | "
+                     f"{r['torch_threads']} |")
     return "\n".join(lines)
