@@ -42,8 +42,11 @@ def test_a_run_on_a_warmed_up_rollout_goes_as_a_fresh_one(tmp_path):
 
 def test_attempts_go_on_until_the_budget_and_the_best_validated_is_the_runs(tmp_path):
     """Thresholds no policy meets: attempts of fresh seeds until another would end past the budget; the run's
-    policy is the attempt of the highest validation reward, and the evaluation takes the run as any."""
-    cfg = apply_overrides(TrainConfig(), {**TINY, "seed": 5, "apg.attempts_time_s": 4.0,
+    policy is the attempt of the highest validation reward, and the evaluation takes the run as any. The budget
+    leaves room for a second attempt after a first that compiles the validation's kernels (an empty kernel cache:
+    3.0 s of 4 once in CI, so that no second one fit)."""
+    budget = 10.0
+    cfg = apply_overrides(TrainConfig(), {**TINY, "seed": 5, "apg.attempts_time_s": budget,
                                           "apg.validation_success": 1.0, "apg.validation_survival": 1.0})
     result = train_apg_attempts(cfg, tmp_path / "run", quiet=True)
     run = tmp_path / "run"
@@ -55,8 +58,8 @@ def test_attempts_go_on_until_the_budget_and_the_best_validated_is_the_runs(tmp_
     rewards = [x["validation"]["reward"] for x in attempts]
     assert record["chosen"] == result.chosen == int(np.argmax(rewards))
     durations = np.diff([0.0] + [x["end_s"] for x in attempts])
-    assert attempts[-1]["end_s"] + durations.max() > 4.0  # it stopped because another would not fit
-    assert all(x["end_s"] + durations[: i + 1].max() <= 4.0 for i, x in enumerate(attempts[:-1]))
+    assert attempts[-1]["end_s"] + durations.max() > budget  # it stopped because another would not fit
+    assert all(x["end_s"] + durations[: i + 1].max() <= budget for i, x in enumerate(attempts[:-1]))
     chosen = run / "attempts" / f"a{result.chosen}"
     assert (run / "model_best.pt").read_bytes() == (chosen / "model_best.pt").read_bytes()
     assert (run / "policy.onnx").read_bytes() == (chosen / "policy.onnx").read_bytes()
