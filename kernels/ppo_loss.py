@@ -156,18 +156,18 @@ def finish_ppo_losses(
 
 def launch_evaluate_ppo_terms(mean, std, values, actions, old_log_prob, advantages, values_old, returns, old_mean,
                               old_std, clip: float, clipped_value_loss: bool, value_loss_coef: float, terms, d_mean,
-                              d_values, stream=None) -> None:
-    """Launcher of `evaluate_ppo_terms` (one thread a sample)."""
+                              d_values) -> None:
+    """Launcher of `evaluate_ppo_terms` (one thread a sample, on Warp's current stream)."""
     wp.launch(evaluate_ppo_terms, dim=mean.shape[0],
               inputs=[mean, std, values, actions, old_log_prob, advantages, values_old, returns, old_mean, old_std,
                       float(clip), int(bool(clipped_value_loss)), float(value_loss_coef)],
-              outputs=[terms, d_mean, d_values], device=mean.device, stream=stream)
+              outputs=[terms, d_mean, d_values], device=mean.device)
 
 
 def launch_finish_ppo_losses(term_sums, std, entropy_coef, value_loss_coef: float, num_samples: int, desired_kl: float,
-                             adaptive: bool, lr, loss_sums, d_std, losses, stream=None) -> None:
-    """Launcher of `finish_ppo_losses` (one thread)."""
+                             adaptive: bool, lr, loss_sums, d_std, losses) -> None:
+    """Launcher of `finish_ppo_losses` (one thread, on Warp's current stream)."""
     wp.launch(finish_ppo_losses, dim=1,
               inputs=[term_sums, std, entropy_coef, float(value_loss_coef), int(num_samples), float(desired_kl),
                       int(bool(adaptive)), lr, loss_sums],
-              outputs=[d_std, losses], device=term_sums.device, stream=stream)
+              outputs=[d_std, losses], device=term_sums.device)

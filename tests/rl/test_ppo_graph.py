@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import copy
+from functools import partial
 
 import pytest
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel, RNNModel
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 from newton_servo.rl.ppo_graph import GraphedPPO, gathered_once
 
@@ -25,14 +25,33 @@ def _obs(n: int, device: str) -> TensorDict:
                       batch_size=[n])
 
 
-def _build(cls, device: str, **kw):
+def _build(cls, device: str, std_type: str = "scalar", **kw):
     torch.manual_seed(0)
     obs = _obs(NUM_ENVS, device)
     actor = MLPModel(obs, GROUPS, "actor", ACT, hidden_dims=(32, 32),
-                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0}).to(device)
+                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0,
+                                       "std_type": std_type}).to(device)
     critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32)).to(device)
     storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACT], device)
-    return cls(actor, critic, storage, device=device, **ALG, **kw)
+    return cls(actor, critic, storage, device=device, **{**ALG, **kw})
+
+
+def _three_updates_alike(ref, ours, params_rtol: float) -> None:
+    """Three updates of both on the same rollouts and permutations, the entropy weight changed before the third: the
+    same losses, learning rate and networks (to `params_rtol`)."""
+    for it in range(3):
+        if it == 2:
+            ref.entropy_coef = 0.01
+            ours.set_entropy_coef(0.01)
+        _fill_alike((ref, ours), it)
+        torch.manual_seed(7 + it)
+        losses_ref = ref.update()
+        torch.manual_seed(7 + it)
+        losses = ours.update()
+        for k in ("value", "surrogate", "entropy"):
+            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
+        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(ours), _params(ref), rtol=params_rtol, atol=1e-6)
 
 
 def _fill(alg, seed: int) -> None:
@@ -91,19 +110,7 @@ def test_the_compiled_cpu_update_gives_rsl_rls_update():
     networks; a checkpoint of it resumes."""
     ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu", compile_update=True)
     assert ours.compile_update and not ours.graph_update
-    for it in range(3):
-        if it == 2:
-            ref.entropy_coef = 0.01
-            ours.set_entropy_coef(0.01)
-        _fill_alike((ref, ours), it)
-        torch.manual_seed(7 + it)
-        losses_ref = ref.update()
-        torch.manual_seed(7 + it)
-        losses = ours.update()
-        for k in ("value", "surrogate", "entropy"):
-            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
-        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
-        torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-4, atol=1e-6)
+    _three_updates_alike(ref, ours, params_rtol=1e-4)
     assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))
     other = _build(GraphedPPO, "cpu", compile_update=True)
     other.load(copy.deepcopy(ours.save()), None, strict=True)
@@ -207,31 +214,10 @@ def test_the_fused_losses_give_rsl_rls_update(std_type):
     """`fused_losses` (the mini-batch's losses and their gradients in two Warp kernels): three updates, an entropy
     weight changed before the third, give rsl-rl's losses, learning rate and networks to float32 rounding (the
     kernels' ties and clipping: tests/kernels/test_ppo_loss.py)."""
-    def build(cls, **kw):
-        torch.manual_seed(0)
-        obs = _obs(NUM_ENVS, "cpu")
-        actor = MLPModel(obs, GROUPS, "actor", ACT, hidden_dims=(32, 32),
-                         distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0,
-                                           "std_type": std_type})
-        critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32))
-        storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACT], "cpu")
-        return cls(actor, critic, storage, device="cpu", **{**ALG, "entropy_coef": 0.005}, **kw)
-
+    build = partial(_build, device="cpu", std_type=std_type, entropy_coef=0.005)
     ref, ours = build(PPO), build(GraphedPPO, fused_losses=True)
     assert ours.fused_losses and not ours.graph_update
-    for it in range(3):
-        if it == 2:
-            ref.entropy_coef = 0.01
-            ours.set_entropy_coef(0.01)
-        _fill_alike((ref, ours), it)
-        torch.manual_seed(7 + it)
-        losses_ref = ref.update()
-        torch.manual_seed(7 + it)
-        losses = ours.update()
-        for k in ("value", "surrogate", "entropy"):
-            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
-        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
-        torch.testing.assert_close(_params(ours), _params(ref), rtol=1e-5, atol=1e-6)
+    _three_updates_alike(ref, ours, params_rtol=1e-5)
     assert ref.learning_rate != ALG["learning_rate"]  # the adaptive rule stepped
     assert not torch.equal(_params(ref), _params(build(PPO)))
 
