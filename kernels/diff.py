@@ -231,3 +231,38 @@ def launch_accumulate_servo_loss(body: dict, cue, consts, scale: float, crash_we
               inputs=[body["pos_w"], body["lin_vel_b"], body["ang_vel_b"], body["gravity_b"], cue, consts, scale,
                       float(crash_weight), float(depth_pull), float(height_pull), float(center_pull), alive_in],
               outputs=[alive_out, reward, loss, terms], device=cue.device)
+
+
+@wp.kernel
+def hold_crashed_drones(
+    stepped_q: wp.array[wp.transform],
+    stepped_qd: wp.array[wp.spatial_vector],
+    prev_q: wp.array[wp.transform],
+    alive: wp.array[float],
+    bodies_per_world: int,
+    drone_body: int,
+    # outputs
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+):
+    """The substep's state: the solver's (`stepped_*`), except that a drone whose episode ended (`alive` 0) stays
+    where the substep found it (`prev_q`), at rest. The environment ends a crashed episode; a window that flew the
+    drone on would integrate its rates explicitly without bound (the gyroscopic term grows with the rate squared), so
+    its terms, and the tape's adjoints through it, could overflow. Held, its later terms are those of the crash
+    state, whose gradient still leads back to the actions before the crash."""
+    b = wp.tid()
+    env = b // bodies_per_world
+    if b - env * bodies_per_world == drone_body and alive[env] <= 0.0:
+        body_q[b] = prev_q[b]
+        body_qd[b] = wp.spatial_vector()
+    else:
+        body_q[b] = stepped_q[b]
+        body_qd[b] = stepped_qd[b]
+
+
+def launch_hold_crashed_drones(stepped, prev, alive, bodies_per_world: int, drone_body: int, state_out) -> None:
+    """Launcher of `hold_crashed_drones` (Newton states: the solver's output `stepped`, its input `prev`, and
+    `state_out`, the substep's state)."""
+    wp.launch(hold_crashed_drones, dim=stepped.body_q.shape[0],
+              inputs=[stepped.body_q, stepped.body_qd, prev.body_q, alive, int(bodies_per_world), int(drone_body)],
+              outputs=[state_out.body_q, state_out.body_qd], device=stepped.body_q.device)

@@ -26,6 +26,7 @@ from newton_servo.kernels.diff import (
     launch_accumulate_servo_loss,
     launch_compute_analytic_cue,
     launch_compute_servo_action,
+    launch_hold_crashed_drones,
 )
 from newton_servo.kernels.dynamics import launch_apply_body_wrench, launch_process_actions
 from newton_servo.kernels.params import RuntimeParams
@@ -58,6 +59,9 @@ class RolloutConfig:
     center_pull: float = 0.0
     """A pull towards the image centre in the loss alone, per unit of |(u, v)| per second (the same kernel's); 0:
     none."""
+    hold_crashed: bool = False
+    """Hold a drone at rest where it is from the policy step after its crash to the window's end
+    (`newton_servo.kernels.diff.hold_crashed_drones`); False: it flies on under its actions."""
 
 
 class DiffRollout:
@@ -73,6 +77,9 @@ class DiffRollout:
         self.dec = env_cfg.sim.decimation
         n, T = cfg.num_envs, cfg.horizon
         self.states = [self.model.state(requires_grad=True) for _ in range(T * self.dec + 1)]
+        self.stepped = [self.model.state(requires_grad=True) for _ in range(T * self.dec)] \
+            if cfg.hold_crashed else None
+        """`hold_crashed`: each substep's solver output, before the crashed drones are held."""
         self.control = self.model.control()
         self.consts = make_task_consts(env_cfg, self.servo)
         self.params = wp.array([make_runtime_params(TaskParams(), env_cfg.conditions, env_cfg.sim.policy_dt_s)], dtype=RuntimeParams, device=dev)
@@ -170,7 +177,12 @@ class DiffRollout:
                     self.realism.apply_wrench(t, i, self.states[i], self.wrench[t])
                 else:
                     launch_apply_body_wrench(self.states[i], self.wrench[t], sv.bodies_per_world, sv.drone_body)
-                self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
+                if self.stepped is None:
+                    self.solver.step(self.states[i], self.states[i + 1], self.control, None, dt)
+                else:  # the drones that crashed in an earlier step stay where they are
+                    self.solver.step(self.states[i], self.stepped[i], self.control, None, dt)
+                    launch_hold_crashed_drones(self.stepped[i], self.states[i], self.alive[t], sv.bodies_per_world,
+                                               sv.drone_body, self.states[i + 1])
             self.observe(t + 1)
             launch_accumulate_servo_loss(self.body[t + 1], self.cue[t + 1], self.consts, 1.0 / n, self.cfg.crash_weight,
                                          self.cfg.depth_pull, self.cfg.height_pull, self.cfg.center_pull,

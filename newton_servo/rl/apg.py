@@ -117,7 +117,8 @@ def make_rollout(cfg: TrainConfig) -> PolicyRollout:
     return PolicyRollout(dataclasses.replace(cfg.env, task=TaskParams()),
                          RolloutConfig(num_envs=cfg.env.num_envs, horizon=a.horizon,
                                        edge_softness_px=a.edge_softness_px, crash_weight=a.crash_weight,
-                                       depth_pull=a.depth_pull, height_pull=a.height_pull, center_pull=a.center_pull),
+                                       depth_pull=a.depth_pull, height_pull=a.height_pull, center_pull=a.center_pull,
+                                       hold_crashed=a.hold_crashed),
                          tuple(cfg.ppo.actor_hidden_dims), cfg.ppo.activation, window_graph=a.window_graph,
                          exploration_std=a.exploration_std)
 

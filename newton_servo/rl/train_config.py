@@ -177,6 +177,10 @@ class APGConfig:
     """From a crash to its window's end the drone forfeits the reward's positive terms and pays this times their most
     per step, growing with its distance beyond the bounds (`newton_servo.kernels.diff.accumulate_servo_loss`): the
     termination's lost return as a cost with a gradient. 0: SPEC 4's reward, crash or not."""
+    hold_crashed: bool = False
+    """Hold a crashed drone at rest where it is, from the policy step after its crash to its window's end
+    (`newton_servo.kernels.diff.hold_crashed_drones`), instead of flying it on under its actions, whose spin-up the
+    explicit integration can carry past float range. False: it flies on."""
     depth_pull: float = 0.0
     """A term of the training loss alone, this times |depth - d*| per second where the target is seen
     (`newton_servo.kernels.diff.accumulate_servo_loss`): a pull to the set distance that SPEC 4's depth term, whose

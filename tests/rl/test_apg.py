@@ -274,6 +274,45 @@ def test_the_alive_return_stops_at_each_crash():
     assert abs(window[0] - expected[0]) > 1e-2  # the fallen drone's steps after its crash
 
 
+def test_a_held_crashed_drone_stays_at_rest_and_the_others_fly_as_before():
+    """`hold_crashed`: environment 0's drone, sent down fast, crashes inside the window; from the policy step after
+    its crash to the window's end it stays where that step found it, at rest, so its later rewards are one constant;
+    the other drones fly bit for bit as without the hold, and the actor's gradient stays finite."""
+    params = actor_parameters(initial_actor(TrainConfig()))
+
+    def run(hold: bool) -> PolicyRollout:
+        rollout = PolicyRollout(EnvConfig(num_envs=4), RolloutConfig(num_envs=4, horizon=24, hold_crashed=hold),
+                                (64, 64), "elu")
+        rollout.set_parameters(params)
+        rollout.start(0)
+        qd = rollout.states[0].body_qd.numpy()
+        qd[rollout.servo.drone_body, 2] = -8.0  # environment 0's drone falls at 8 m/s
+        qd[rollout.servo.drone_body, 3:] = (30.0, 0.0, 40.0)  # and spins
+        rollout.states[0].body_qd.assign(qd)
+        tape = rollout.record()
+        tape.backward(loss=rollout.loss)
+        return rollout
+
+    held, free = run(True), run(False)
+    alive = np.stack([a.numpy() for a in held.alive])
+    crash = int(np.argmin(alive[:, 0]))  # alive[crash] is the first 0: the drone crashed in step crash - 1
+    assert 0 < crash < 20 and alive[:, 1:].all()
+    np.testing.assert_array_equal(alive, np.stack([a.numpy() for a in free.alive]))
+    dec, d = held.dec, held.servo.drone_body
+    q = np.stack([s.body_q.numpy() for s in held.states])
+    qd = np.stack([s.body_qd.numpy() for s in held.states])
+    after = q[crash * dec + 1:, d]
+    np.testing.assert_array_equal(after, np.broadcast_to(q[crash * dec, d], after.shape))
+    assert not qd[crash * dec + 1:, d].any()
+    free_q = np.stack([s.body_q.numpy() for s in free.states])
+    assert np.abs(free_q[-1, d, :3] - q[-1, d, :3]).max() > 0.1  # flown on, the drone would have moved on
+    others = [b for b in range(q.shape[1]) if b != d]
+    np.testing.assert_array_equal(q[:, others], free_q[:, others])
+    rewards = np.stack([r.numpy() for r in held.rewards])
+    np.testing.assert_allclose(rewards[crash + 1:, 0], rewards[crash + 1, 0], rtol=1e-6)
+    assert all(np.isfinite(g).all() for g in held.parameter_grads())
+
+
 def test_the_critic_is_not_poisoned_by_a_diverged_return():
     """A non-finite target (a drone that diverged) is left out of the critic's fit; before, one froze SHAC's runs: the
     critic's values turned NaN, so did every actor gradient, and every update after was skipped."""
