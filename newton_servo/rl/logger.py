@@ -26,6 +26,22 @@ def episode_means(keys: tuple[str, ...], sums: list[float], num_steps: int) -> d
     return logs
 
 
+def write_scalars(writer, scalars: dict[str, float], step: int) -> None:
+    """`scalars` at `step`: into a TensorBoard `SummaryWriter` as one event holding them all (the same tags and values
+    as one `add_scalar` each, which costs ~8x the host time: 1.8 ms against 0.22 ms for 36 on the 2-core CPU); into
+    any other writer (rsl-rl's W&B and Neptune ones) by `add_scalar`."""
+    from torch.utils.tensorboard import SummaryWriter  # (imported by rsl-rl's logger once it made one)
+
+    if isinstance(writer, SummaryWriter) and writer.file_writer is not None:
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        values = [Summary.Value(tag=k, simple_value=float(v)) for k, v in scalars.items()]
+        writer.file_writer.add_summary(Summary(value=values), step)
+        return
+    for k, v in scalars.items():
+        writer.add_scalar(k, v, step)
+
+
 class IterationLog:
     """Accumulates an iteration's episode log, then turns it into the iteration's row, scalars and progress line."""
 
@@ -68,26 +84,24 @@ class IterationLog:
 
     def write(self, it: int, row: dict, loss: dict, params) -> None:
         """The row's TensorBoard scalars at step `it` (none where no episode had finished, rather than a false 0)."""
-        writer, keys = self.writer, self.env.log_keys
-        if writer is None:
-            return
+        if self.writer is not None:
+            write_scalars(self.writer, self.scalars(row, loss, params), it)
+
+    def scalars(self, row: dict, loss: dict, params) -> dict[str, float]:
+        """The row's TensorBoard scalars by tag (`write`)."""
+        keys = self.env.log_keys
         had_episodes = row[keys[-1]] > 0
-        for k in keys:
-            if had_episodes or k == keys[-1]:
-                writer.add_scalar(k, row[k], it)
-        for k, v in loss.items():
-            writer.add_scalar(f"Loss/{k}", v, it)
-        writer.add_scalar("Loss/learning_rate", row["learning_rate"], it)
-        writer.add_scalar("Policy/mean_std", row["action_std"], it)
-        writer.add_scalar("Perf/total_fps", row["steps_per_s"], it)
-        writer.add_scalar("Perf/collection_time", row["collect_s"], it)
-        writer.add_scalar("Perf/learning_time", row["learn_s"], it)
+        out = {k: row[k] for k in keys if had_episodes or k == keys[-1]}
+        out.update({f"Loss/{k}": v for k, v in loss.items()})
+        out.update({"Loss/learning_rate": row["learning_rate"], "Policy/mean_std": row["action_std"],
+                    "Perf/total_fps": row["steps_per_s"], "Perf/collection_time": row["collect_s"],
+                    "Perf/learning_time": row["learn_s"]})
         if had_episodes:
-            writer.add_scalar("Train/mean_reward", row["Episode_Reward/total"], it)
-            writer.add_scalar("Train/mean_episode_length", row["Metrics/episode_length"], it)
-        writer.add_scalar("Curriculum/progress", row["progress"], it)
-        for name in CURRICULUM_FIELDS:
-            writer.add_scalar(f"Curriculum/{name}", getattr(params, name), it)
+            out["Train/mean_reward"] = row["Episode_Reward/total"]
+            out["Train/mean_episode_length"] = row["Metrics/episode_length"]
+        out["Curriculum/progress"] = row["progress"]
+        out.update({f"Curriculum/{name}": getattr(params, name) for name in CURRICULUM_FIELDS})
+        return out
 
     def report(self, row: dict, done: int, total: int, t_start: float) -> None:
         """Every `print_every` iterations (and at the last), one progress line with the time to go."""

@@ -12,8 +12,6 @@ it). Same mathematics as rsl-rl's update, not the same kernels: equal to float32
 
 from __future__ import annotations
 
-from contextlib import nullcontext
-
 import torch
 import warp as wp
 from rsl_rl.models import MLPModel
@@ -35,15 +33,6 @@ def _std(dist: GaussianDistribution) -> torch.Tensor:
     if dist.std_type == "scalar":
         return dist.std_param.clamp(dist.std_range[0], dist.std_range[1])
     return torch.exp(dist.log_std_param.clamp(dist.log_std_range[0], dist.log_std_range[1]))
-
-
-def torch_stream_for_warp(device):
-    """A context in which Warp launches on torch's current CUDA stream (the stream of the update, a side stream or a
-    capture); nothing on a CPU. One Warp stream object for the whole context: a second wrapper of the same stream,
-    once collected, unregisters it from Warp and so ends what Warp knows of a capture on it."""
-    if not str(device).startswith("cuda"):
-        return nullcontext()
-    return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(device)), sync_enter=False)
 
 
 def _wp(t: torch.Tensor) -> wp.array:

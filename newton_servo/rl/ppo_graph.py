@@ -37,16 +37,17 @@ eager update is rsl-rl's bit for bit.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import nullcontext
 from functools import partial
 from itertools import chain
 
 import torch
-import warp as wp
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from torch import nn
 
-from newton_servo.rl.ppo_fused import FusedLosses, fused_losses_supported, torch_stream_for_warp
+from newton_servo.rl.ppo_fused import FusedLosses, fused_losses_supported
+from newton_servo.rl.warp_streams import torch_stream_for_warp, warp_joins_capture
 
 
 def gathered_once(storage: RolloutStorage, num_mini_batches: int,
@@ -137,17 +138,9 @@ class GraphedPPO(PPO):
             torch.cuda.synchronize(self.device)
             graph = torch.cuda.CUDAGraph()
             try:
-                with torch.cuda.graph(graph):
-                    if self.fused_losses:  # Warp told of the capture its kernels join
-                        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
-                        with wp.ScopedStream(stream, sync_enter=False):
-                            wp.capture_begin(stream=stream, external=True)
-                            try:
-                                self.update_body()
-                            finally:
-                                wp.capture_end(stream=stream)
-                    else:
-                        self.update_body()
+                with torch.cuda.graph(graph), \
+                        warp_joins_capture(self.device) if self.fused_losses else nullcontext():
+                    self.update_body()
             except RuntimeError as exc:
                 raise RuntimeError(f"capturing the PPO update as a CUDA graph failed ({exc}); train without it: "
                                    "--set ppo.cuda_graph_update=false") from exc

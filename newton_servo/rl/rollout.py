@@ -25,6 +25,8 @@ import torch
 import warp as wp
 from rsl_rl.modules.distribution import GaussianDistribution
 
+from newton_servo.rl.warp_streams import warp_joins_capture
+
 
 def capture_safe_sampling(dist: GaussianDistribution) -> None:
     """Make `dist.sample()` draw mean + std * N(0, 1): the values torch.normal gives from the same generator state,
@@ -84,14 +86,8 @@ class Rollout:
         torch.cuda.synchronize(device)
         graph = torch.cuda.CUDAGraph()
         try:
-            with torch.cuda.graph(graph):
-                stream = wp.stream_from_torch(torch.cuda.current_stream(device))
-                with wp.ScopedStream(stream, sync_enter=False):
-                    wp.capture_begin(stream=stream, external=True)
-                    try:
-                        out = self.body(obs, live=True)
-                    finally:
-                        wp.capture_end(stream=stream)
+            with torch.cuda.graph(graph), warp_joins_capture(device):
+                out = self.body(obs, live=True)
         except RuntimeError as exc:
             raise RuntimeError(f"capturing the rollout as a CUDA graph failed ({exc}); train without it: "
                                "--set ppo.cuda_graph_rollout=false") from exc

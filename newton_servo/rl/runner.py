@@ -47,6 +47,7 @@ class ServoRunner(OnPolicyRunner):
         self.entropy_schedule = None  # iteration -> the entropy bonus's weight of its update (None: constant)
         self.train_wall_s = 0.0
         self.graph_rollout = False  # the collection replayed as one CUDA graph (`newton_servo.rl.rollout`)
+        self._logging_ready = False
 
     def _configure_multi_gpu(self) -> None:
         """rsl-rl's multi-GPU set-up, with gloo for CPU ranks (rsl-rl itself only knows NCCL on CUDA)."""
@@ -82,6 +83,14 @@ class ServoRunner(OnPolicyRunner):
         for hook in self.save_hooks:
             hook(self, path)
 
+    def prepare_logging(self) -> None:
+        """rsl-rl's logging writer (TensorBoard's, or W&B's or Neptune's) and its record of the code's git state, once:
+        run set-up, which `train` does before its training clock starts, as it builds the environment before it
+        (`learn` does it where nobody has)."""
+        if not self._logging_ready:
+            self.logger.init_logging_writer()
+            self._logging_ready = True
+
     def progress(self, iteration: int) -> float:
         return progress(self.curriculum, iteration, self.total_iterations)
 
@@ -92,7 +101,7 @@ class ServoRunner(OnPolicyRunner):
         if init_at_random_ep_len:
             randomize_episode_lengths(env)
         log_dir = self.logger.log_dir if self.gpu_global_rank == 0 else None
-        self.logger.init_logging_writer()
+        self.prepare_logging()
         start = self.current_learning_iteration
         total = self.total_iterations if num_learning_iterations is None else start + num_learning_iterations
         obs = env.get_observations().to(self.device)

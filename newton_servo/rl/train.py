@@ -100,6 +100,8 @@ def _train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool, print_every: i
                                                     **budget_record(cfg, world), "command": command_line(),
                                                     "created": time.strftime("%Y-%m-%d %H:%M:%S")})
     best = _best_policy(cfg, run_dir, runner, resume, rank)
+    if runner.current_learning_iteration < runner.total_iterations:
+        runner.prepare_logging()  # (set-up, off the training clock)
     t0 = time.time()
     if runner.current_learning_iteration < runner.total_iterations:
         runner.learn(init_at_random_ep_len=cfg.init_at_random_ep_len)

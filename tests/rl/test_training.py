@@ -67,6 +67,24 @@ def test_two_iterations_every_curriculum_and_variant(tmp_path, kind, obs):
     assert not [p.name for p in (tmp_path / "run").iterdir() if p.name.startswith(".")]  # no temporary left
 
 
+def test_tensorboard_holds_every_iterations_scalars_as_the_curves(tmp_path):
+    """The run's TensorBoard events (written as one event an iteration) hold each scalar once per iteration, with the
+    values of the run's history (`curves.csv`), the curriculum's fields among them."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    runner = train(tiny(**{"iterations": 3, "curriculum.kind": "visual"}), tmp_path / "run", quiet=True)
+    events = EventAccumulator(str(tmp_path / "run"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"Loss/value", "Loss/surrogate", "Loss/learning_rate", "Perf/total_fps", "Curriculum/progress",
+            "Curriculum/target_max_depth_m", "Policy/mean_std"} <= tags
+    for tag, column in (("Loss/value", "Loss/value"), ("Curriculum/progress", "progress"),
+                        ("Perf/collection_time", "collect_s")):
+        scalars = events.Scalars(tag)
+        assert [e.step for e in scalars] == [0, 1, 2]
+        np.testing.assert_allclose([e.value for e in scalars], [r[column] for r in runner.history], rtol=1e-6)
+
+
 def test_onnx_policy_is_one_self_contained_file(tmp_path):
     import onnx
     import onnx.reference
