@@ -421,7 +421,13 @@ class ServoEnv(VecEnv):
         return sim.cpu_graph
 
     def _write_params(self) -> None:
+        """The run-time parameters onto the device, unless they are those written last (a curriculum at its end sets
+        the same task every iteration; on a GPU the write is a synchronous copy of ~0.6 ms, with the device idle)."""
+        key = (self.task_params, self.conditions)
+        if key == getattr(self, "_params_written", None):
+            return
         self.params.assign([make_runtime_params(self.task_params, self.conditions, self.cfg.sim.policy_dt_s)])
+        self._params_written = key
 
     @property
     def hover_action(self) -> float:

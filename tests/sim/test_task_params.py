@@ -46,3 +46,20 @@ def test_a_field_left_unset_or_found_twice_is_refused():
         fill_struct(_Needs, cfg.reward, _Other(), derived={"not_in_any_config": 0.0})
     filled = fill_struct(_Needs, cfg.reward, derived={"not_in_any_config": 2.0})
     assert (filled.weight_center, filled.not_in_any_config) == (cfg.reward.weight_center, 2.0)
+
+
+def test_the_environment_writes_each_change_of_its_parameters_and_a_repeat_once():
+    """`set_task_params` / `set_conditions` reach the device's parameters every time they change, back and forth; the
+    same parameters again (a curriculum at its end) are not copied again."""
+    from newton_servo.sim.env import ServoEnv
+
+    env = ServoEnv(EnvConfig(num_envs=2))
+    writes = []
+    assign = env.params.assign
+    env.params.assign = lambda value: (writes.append(1), assign(value))
+    a, b = TaskParams(target_max_depth_m=3.0), TaskParams(target_max_depth_m=4.5)
+    for task, depth, count in ((a, 3.0, 1), (a, 3.0, 1), (b, 4.5, 2), (a, 3.0, 3), (a, 3.0, 3)):
+        env.set_task_params(task)
+        assert env.params.numpy()[0]["target_max_depth_m"] == pytest.approx(depth) and len(writes) == count
+    env.set_conditions(ConditionsConfig(cue_noise_std=0.25))
+    assert env.params.numpy()[0]["cue_noise_std"] == pytest.approx(0.25) and len(writes) == 4
