@@ -37,8 +37,12 @@ def capture_safe_sampling(dist: GaussianDistribution) -> None:
 class Rollout:
     """The collection of a `ServoRunner`'s iteration (module doc)."""
 
-    def __init__(self, env, alg, log, num_steps: int, graph: bool = False):
+    def __init__(self, env, alg, log, num_steps: int, graph: bool = False, returns: bool = False):
+        """`returns`: the collection ends with rsl-rl's `compute_returns` (the critic's value of the last
+        observations, the GAE targets, the advantages' normalisation), inside the graph where there is one: its ~230
+        small kernels, launched one by one from Python, left the card waiting between the two graphs."""
         self.env, self.alg, self.log, self.num_steps = env, alg, log, int(num_steps)
+        self.returns = bool(returns)
         self.graph = bool(graph) and self.graph_supported()
         if self.graph:
             capture_safe_sampling(alg.actor.distribution)
@@ -62,6 +66,8 @@ class Rollout:
             obs, rewards, dones = obs.to(alg.device), rewards.to(alg.device), dones.to(alg.device)
             alg.process_env_step(obs, rewards, dones, extras)
             self.log.add_step()
+        if self.returns:
+            alg.compute_returns(obs)
         return obs
 
     def collect(self, obs):

@@ -111,7 +111,7 @@ class ServoRunner(OnPolicyRunner):
         log = IterationLog(env, self.logger.writer, cfg["num_steps_per_env"],
                            cfg["num_steps_per_env"] * env.num_envs * self.gpu_world_size, self.print_every,
                            self.gpu_global_rank == 0)
-        rollout = Rollout(env, alg, log, cfg["num_steps_per_env"], graph=self.graph_rollout)
+        rollout = Rollout(env, alg, log, cfg["num_steps_per_env"], graph=self.graph_rollout, returns=True)
         t_start = time.time()
         for it in range(start, total):
             t0 = time.time()
@@ -120,9 +120,8 @@ class ServoRunner(OnPolicyRunner):
             env.set_task_params(params)
             with torch.inference_mode():
                 log.begin()
-                obs = rollout.collect(obs)
+                obs = rollout.collect(obs)  # (with the returns and advantages: `Rollout(returns=True)`)
                 t1 = time.time()
-                alg.compute_returns(obs)
             if self.entropy_schedule is not None:
                 alg.set_entropy_coef(self.entropy_schedule(it))
             loss = alg.update()

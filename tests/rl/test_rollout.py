@@ -47,11 +47,14 @@ def _snapshot(runner, log) -> dict:
     return out
 
 
-def test_the_rollout_body_gives_rsl_rls_samples_returns_and_losses(tmp_path):
+@pytest.mark.parametrize("returns", [False, True])
+def test_the_rollout_body_gives_rsl_rls_samples_returns_and_losses(tmp_path, returns):
+    """With `returns` the body ends with rsl-rl's `compute_returns` itself (as the runner's collection does); without,
+    the test calls it after the body, as rsl-rl's runner does after its loop."""
     eager, body = _runner(tmp_path, "eager"), _runner(tmp_path, "body")
     logs = {"eager": _log(eager), "body": _log(body)}
     obs = {"eager": eager.env.get_observations(), "body": body.env.get_observations()}
-    rollout = Rollout(body.env, body.alg, logs["body"], body.cfg["num_steps_per_env"])
+    rollout = Rollout(body.env, body.alg, logs["body"], body.cfg["num_steps_per_env"], returns=returns)
     assert not rollout.graph  # on a CPU the body runs eagerly
     for it in range(2):  # two iterations: the second goes on from the first's environments
         seen = {}
@@ -62,7 +65,8 @@ def test_the_rollout_body_gives_rsl_rls_samples_returns_and_losses(tmp_path):
                 obs[name] = (_rsl_rl_loop(runner, obs[name], logs[name]) if name == "eager"
                              else rollout.collect(obs[name]))
                 seen[name] = _snapshot(runner, logs[name])
-                runner.alg.compute_returns(obs[name])
+                if name == "eager" or not returns:
+                    runner.alg.compute_returns(obs[name])
                 seen[name]["returns"] = runner.alg.storage.returns.clone()
                 seen[name]["advantages"] = runner.alg.storage.advantages.clone()
             seen[name]["loss"] = runner.alg.update()
@@ -75,11 +79,12 @@ def test_the_rollout_body_gives_rsl_rls_samples_returns_and_losses(tmp_path):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA only")
 def test_the_replayed_rollout_graph_fills_the_storage_as_the_eager_body(tmp_path):
     """On CUDA, with each action its distribution's mean (the graph's and the eager random streams need not agree): the
-    replayed graph's samples equal the eager body's from the same environments, iteration after iteration."""
+    replayed graph's samples, returns and advantages (`compute_returns` captured with the steps) equal the eager
+    body's from the same environments, iteration after iteration."""
     runs = {name: _runner(tmp_path, name, "cuda:0") for name in ("eager", "graph")}
     logs = {name: _log(r) for name, r in runs.items()}
-    rollouts = {name: Rollout(r.env, r.alg, logs[name], r.cfg["num_steps_per_env"], graph=name == "graph")
-                for name, r in runs.items()}
+    rollouts = {name: Rollout(r.env, r.alg, logs[name], r.cfg["num_steps_per_env"], graph=name == "graph",
+                              returns=True) for name, r in runs.items()}
     assert rollouts["graph"].graph
     obs = {name: r.env.get_observations() for name, r in runs.items()}
     for r in runs.values():  # the distribution's mean as its sample: no random stream to agree on
@@ -93,8 +98,10 @@ def test_the_replayed_rollout_graph_fills_the_storage_as_the_eager_body(tmp_path
                 obs[name] = rollouts[name].collect(obs[name])
                 torch.cuda.synchronize()
                 seen[name] = _snapshot(runner, logs[name])
+                seen[name]["returns"] = runner.alg.storage.returns.clone()
+                seen[name]["advantages"] = runner.alg.storage.advantages.clone()
             runner.alg.storage.clear()
-        for key in (*FIELDS, "obs", "log"):
+        for key in (*FIELDS, "obs", "log", "returns", "advantages"):
             torch.testing.assert_close(seen["graph"][key], seen["eager"][key], rtol=1e-5, atol=1e-5, msg=f"{key} {it}")
 
 
