@@ -2,7 +2,8 @@
 
 `Rollout.body` is the loop of rsl-rl's `OnPolicyRunner.learn`, `num_steps_per_env` times: the actor and critic act
 (`PPO.act`), the environment steps, rsl-rl's `process_env_step` writes the transition into its storage; then our
-per-step statistics kernel (`IterationLog.add_step`). Nothing in it waits for the host: the environment's outputs
+per-step statistics kernel (`IterationLog.add_step`); with `returns` (the runner's) it ends with rsl-rl's
+`compute_returns`. Nothing in it waits for the host: the environment's outputs
 are fixed buffers (its observations alternate between two), its resets happen inside its step, its statistics stay
 on the device. So the body, run eagerly, is rsl-rl's rollout (`tests/rl/test_rollout.py` checks its samples,
 returns and losses against a verbatim copy of rsl-rl's loop on the same seed), and on one GPU it can be captured:

@@ -1,6 +1,6 @@
 """Warp's launches on torch's CUDA streams: the PPO update's fused losses and the rollout's environment step, run
 on the stream torch is on, and captured with it into one CUDA graph (`newton_servo.rl.ppo_graph`,
-`newton_servo.rl.rollout`). On a CPU both contexts are empty."""
+`newton_servo.rl.rollout`). `torch_stream_for_warp` is empty on a CPU; `warp_joins_capture` is for a CUDA capture."""
 
 from __future__ import annotations
 
