@@ -229,12 +229,13 @@ CURVE_KEYS = ("iteration", "env_steps", "progress", "steps_per_s", "Episode_Rewa
 """The columns of a run's curves.csv (older runs lack the last four)."""
 
 
-def write_curves(run_dir, history: list[dict]) -> None:
+def write_curves(run_dir, history: list[dict], keys: tuple[str, ...] = CURVE_KEYS) -> None:
+    """`history`'s rows as the run's curves.csv, the columns `keys` (PPO's by default), atomically."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(CURVE_KEYS), extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=list(keys), extrasaction="ignore")
     w.writeheader()
     for row in history:
-        w.writerow({k: row.get(k, "") for k in CURVE_KEYS})
+        w.writerow({k: row.get(k, "") for k in keys})
     atomic_write_text(pathlib.Path(run_dir) / "curves.csv", buf.getvalue())
 
 

@@ -35,6 +35,10 @@ from newton_servo.rl.selection import BEST, window_score
 from newton_servo.rl.train_config import TrainConfig, recorded_config
 from newton_servo.runio import RunError, atomic_torch_save, atomic_write_json, git_revision, write_curves
 
+CURVE_KEYS = ("iteration", "env_steps", "progress", "wall_s", "collect_s", "learn_s", "window_return", "alive_return",
+              "grad_norm", "grad_finite", "episodes_done", "critic_loss", "episode_return")
+"""The columns of an APG or SHAC run's curves.csv (its history's)."""
+
 SELECTION_KEYS = ("window_return", "alive_return")
 """The columns of an APG run's history that `policy_selection = 'best'` may score (`apg.selection_key`)."""
 
@@ -230,7 +234,7 @@ def train_apg(cfg: TrainConfig, run_dir, print_every: int = 10, quiet: bool = Fa
         if stop:
             break
     wall = time.time() - t0
-    write_curves(run_dir, history)
+    write_curves(run_dir, history, CURVE_KEYS)
     if best is not None and best.iteration:  # the run's policy is its best (`run_policy`)
         load_parameters(actor, best.params)
     export_actor(actor, run_dir)

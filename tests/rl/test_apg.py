@@ -18,7 +18,7 @@ from newton_servo.rl.critic import lambda_returns
 from newton_servo.rl.diff_policy import PolicyRollout
 from newton_servo.rl.tape_mlp import TapeMLP
 from newton_servo.rl.train_config import TrainConfig
-from newton_servo.runio import RunError
+from newton_servo.runio import RunError, read_curves
 
 ACTS = {"identity": (lambda z: z, lambda z: np.ones_like(z)),
         "elu": (lambda z: np.where(z < 0, np.expm1(np.minimum(z, 0)), z), lambda z: np.where(z < 0, np.exp(z), 1.0)),
@@ -122,6 +122,10 @@ def test_an_apg_run_is_a_run_folder_the_evaluation_takes(algorithm, lam, tmp_pat
     assert all(np.isfinite(h["grad_norm"]) for h in result.history)
     if algorithm == "shac":  # the critic was fitted
         assert all(np.isfinite(h["critic_loss"]) for h in result.history)
+    curves = read_curves(run)  # the run's own columns: its window returns and gradient norms
+    assert [r["iteration"] for r in curves] == [1, 2, 3]
+    for key in ("window_return", "grad_norm", "collect_s", "learn_s"):
+        np.testing.assert_allclose([r[key] for r in curves], [h[key] for h in result.history], rtol=1e-6)
 
 
 @pytest.mark.parametrize("key", ["window_return", "alive_return"])
