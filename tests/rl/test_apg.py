@@ -278,15 +278,19 @@ def test_the_alive_return_stops_at_each_crash():
     assert abs(window[0] - expected[0]) > 1e-2  # the fallen drone's steps after its crash
 
 
-def test_a_held_crashed_drone_stays_at_rest_and_the_others_fly_as_before():
+@pytest.mark.parametrize("realism", ["ideal", "crazyflie"])
+def test_a_held_crashed_drone_stays_at_rest_and_the_others_fly_as_before(realism):
     """`hold_crashed`: environment 0's drone, sent down fast, crashes inside the window; from the policy step after
     its crash to the window's end it stays where that step found it, at rest, so its later rewards are one constant;
-    the other drones fly bit for bit as without the hold, and the actor's gradient stays finite."""
+    the other drones fly bit for bit as without the hold, and the actor's gradient stays finite; with the crazyflie
+    preset's rotors, latencies and randomised vehicles too."""
+    from newton_servo.config.presets import with_realism
+
     params = actor_parameters(initial_actor(TrainConfig()))
+    env_cfg = with_realism(EnvConfig(num_envs=4), realism) if realism != "ideal" else EnvConfig(num_envs=4)
 
     def run(hold: bool) -> PolicyRollout:
-        rollout = PolicyRollout(EnvConfig(num_envs=4), RolloutConfig(num_envs=4, horizon=24, hold_crashed=hold),
-                                (64, 64), "elu")
+        rollout = PolicyRollout(env_cfg, RolloutConfig(num_envs=4, horizon=24, hold_crashed=hold), (64, 64), "elu")
         rollout.set_parameters(params)
         rollout.start(0)
         qd = rollout.states[0].body_qd.numpy()
