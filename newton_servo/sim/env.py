@@ -100,6 +100,7 @@ class ServoEnv(VecEnv):
         self.control = self.model.control()
         self.consts = make_task_consts(cfg, self.servo)
         self.params = wp.zeros(1, dtype=RuntimeParams, device=self.device)
+        self._params_written = None  # the (task, conditions) in `params` (`_write_params`)
         self.task_params = cfg.task
         self.conditions = cfg.conditions
         self._write_params()
@@ -424,7 +425,7 @@ class ServoEnv(VecEnv):
         """The run-time parameters onto the device, unless they are those written last (a curriculum at its end sets
         the same task every iteration; on a GPU the write is a synchronous copy of ~0.6 ms, with the device idle)."""
         key = (self.task_params, self.conditions)
-        if key == getattr(self, "_params_written", None):
+        if key == self._params_written:
             return
         self.params.assign([make_runtime_params(self.task_params, self.conditions, self.cfg.sim.policy_dt_s)])
         self._params_written = key

@@ -50,7 +50,7 @@ from newton_servo.rl.train import train  # noqa: E402
 
 device, seed, run_dir, *rest = sys.argv[1:]
 import newton_servo  # noqa: E402
-print("newton_servo from", newton_servo.__file__)
+print("newton_servo from", __import__("os").path.relpath(newton_servo.__file__))  # (relative: the tree it ran from)
 args = build_parser().parse_args(["--device", device, "--seed", seed, *rest])
 cfg = resolve_config(args)
 runner = train(cfg, run_dir, quiet=True)

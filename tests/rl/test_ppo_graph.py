@@ -36,11 +36,13 @@ def _build(cls, device: str, std_type: str = "scalar", **kw):
     return cls(actor, critic, storage, device=device, **{**ALG, **kw})
 
 
-def _three_updates_alike(ref, ours, params_rtol: float) -> None:
-    """Three updates of both on the same rollouts and permutations, the entropy weight changed before the third: the
-    same losses, learning rate and networks (to `params_rtol`)."""
-    for it in range(3):
-        if it == 2:
+def _updates_alike(ref, ours, updates: int = 3, loss_tol: tuple[float, float] = (1e-4, 1e-6),
+                   params_tol: tuple[float, float] = (1e-5, 1e-6), entropy_change: bool = True) -> None:
+    """`updates` updates of both on the same rollouts and permutations, with `entropy_change` the entropy weight
+    changed before the last (and the learning rates compared): the same losses (rel, abs `loss_tol`) and networks
+    (rtol, atol `params_tol`)."""
+    for it in range(updates):
+        if entropy_change and it == updates - 1:
             ref.entropy_coef = 0.01
             ours.set_entropy_coef(0.01)
         _fill_alike((ref, ours), it)
@@ -49,9 +51,10 @@ def _three_updates_alike(ref, ours, params_rtol: float) -> None:
         torch.manual_seed(7 + it)
         losses = ours.update()
         for k in ("value", "surrogate", "entropy"):
-            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-4, abs=1e-6), (it, k)
-        assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
-        torch.testing.assert_close(_params(ours), _params(ref), rtol=params_rtol, atol=1e-6)
+            assert losses[k] == pytest.approx(losses_ref[k], rel=loss_tol[0], abs=loss_tol[1]), (it, k)
+        if entropy_change:
+            assert ours.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
+        torch.testing.assert_close(_params(ours), _params(ref), rtol=params_tol[0], atol=params_tol[1])
 
 
 def _fill(alg, seed: int) -> None:
@@ -110,7 +113,7 @@ def test_the_compiled_cpu_update_gives_rsl_rls_update():
     networks; a checkpoint of it resumes."""
     ref, ours = _build(PPO, "cpu"), _build(GraphedPPO, "cpu", compile_update=True)
     assert ours.compile_update and not ours.graph_update
-    _three_updates_alike(ref, ours, params_rtol=1e-4)
+    _updates_alike(ref, ours, params_tol=(1e-4, 1e-6))
     assert not torch.equal(_params(ref), _params(_build(PPO, "cpu")))
     other = _build(GraphedPPO, "cpu", compile_update=True)
     other.load(copy.deepcopy(ours.save()), None, strict=True)
@@ -192,15 +195,8 @@ def test_cuda_graph_replays_the_eager_update():
     eager = _build(GraphedPPO, "cuda:0", graph_update=False)
     graphed = _build(GraphedPPO, "cuda:0")
     assert graphed.graph_update and not eager.graph_update
-    for it in range(4):  # 0: warm-up (eager), 1: capture + replay, 2-3: replays
-        _fill_alike((eager, graphed), it)
-        torch.manual_seed(7 + it)
-        losses_ref = eager.update()
-        torch.manual_seed(7 + it)
-        losses = graphed.update()
-        for k in ("value", "surrogate", "entropy"):
-            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-3, abs=1e-5), (it, k)
-        torch.testing.assert_close(_params(graphed), _params(eager), rtol=1e-3, atol=1e-5)
+    # 0: warm-up (eager), 1: capture + replay, 2-3: replays
+    _updates_alike(eager, graphed, 4, (1e-3, 1e-5), (1e-3, 1e-5), entropy_change=False)
     assert graphed.graph_captured
     saved = graphed.save()  # and a graphed run's checkpoint loads on the CPU
     cpu = _build(GraphedPPO, "cpu")
@@ -217,7 +213,7 @@ def test_the_fused_losses_give_rsl_rls_update(std_type):
     build = partial(_build, device="cpu", std_type=std_type, entropy_coef=0.005)
     ref, ours = build(PPO), build(GraphedPPO, fused_losses=True)
     assert ours.fused_losses and not ours.graph_update
-    _three_updates_alike(ref, ours, params_rtol=1e-5)
+    _updates_alike(ref, ours, params_tol=(1e-5, 1e-6))
     assert ref.learning_rate != ALG["learning_rate"]  # the adaptive rule stepped
     assert not torch.equal(_params(ref), _params(build(PPO)))
 
@@ -259,19 +255,7 @@ def test_cuda_graph_with_the_fused_losses_replays_rsl_rls_update():
     ref = _build(PPO, "cuda:0")
     graphed = _build(GraphedPPO, "cuda:0", fused_losses=True)
     assert graphed.graph_update and graphed.fused_losses
-    for it in range(5):
-        if it == 4:
-            ref.entropy_coef = 0.01
-            graphed.set_entropy_coef(0.01)
-        _fill_alike((ref, graphed), it)
-        torch.manual_seed(7 + it)
-        losses_ref = ref.update()
-        torch.manual_seed(7 + it)
-        losses = graphed.update()
-        for k in ("value", "surrogate", "entropy"):
-            assert losses[k] == pytest.approx(losses_ref[k], rel=1e-3, abs=1e-5), (it, k)
-        assert graphed.learning_rate == pytest.approx(ref.learning_rate, rel=1e-5)
-        torch.testing.assert_close(_params(graphed), _params(ref), rtol=1e-3, atol=1e-5)
+    _updates_alike(ref, graphed, 5, (1e-3, 1e-5), (1e-3, 1e-5))
     assert graphed.graph_captured
 
 
