@@ -30,7 +30,9 @@ def test_two_ranks_on_gloo(tmp_path, repo_root):
     assert set(ranks) == {"0", "1"}
     assert ranks["0"] == ranks["1"]  # the averaged updates keep the ranks' policies identical
     assert seeds == {"0": "0", "1": "1000"}  # each rank draws its own episodes
-    assert len([ln for ln in r.stdout.splitlines() if ln.startswith("it ")]) == 3  # rank 0 alone reports
+    # rank 0 alone reports (searched anywhere in a line: the two ranks share one stdout; in one CI run under load only
+    # 2 of the 3 reports began a line, and its output was not kept: it is printed on a failure now)
+    assert len(re.findall(r"it +\d+/3 \|", r.stdout)) == 3, r.stdout[-3000:]
     assert len(list(run.glob("events.out.tfevents.*"))) == 1
     assert (run / "curves.csv").read_text().count("\n") == 4  # header + 3 iterations, written once
     ckpt = torch.load(run / "model_3.pt", weights_only=True)
